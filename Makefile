@@ -1,0 +1,33 @@
+# The README's two commands: `make demo` and `make test`. Both install into ./.venv first.
+VENV ?= .venv
+PYTHON ?= python3
+BIN := $(VENV)/bin
+export MUJOCO_GL ?= egl
+
+.PHONY: demo test lint bench soak clean
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[dev]'
+	touch $@
+
+demo: $(VENV)/.installed
+	$(BIN)/lfd demo --fast
+
+test: $(VENV)/.installed
+	$(BIN)/ruff check .
+	$(BIN)/pytest -q
+
+lint: $(VENV)/.installed
+	$(BIN)/ruff check .
+
+bench: $(VENV)/.installed
+	$(BIN)/python bench/bus_latency.py
+	-$(BIN)/python bench/gmr.py
+	-$(BIN)/python bench/smoother_cost.py
+	-$(BIN)/python bench/sim_rtf.py
+	-$(BIN)/python bench/ik_speed.py
+
+clean:
+	rm -rf $(VENV) lfd-demo-out bench/results

@@ -1,0 +1,422 @@
+"""Every payload that crosses the wire, as typed msgspec structs.
+
+Each message carries a ``header`` and a ``schema_version``. Validation runs in
+``__post_init__``, so it happens on construction *and* on decode: a message that
+decodes is a message that is safe to use (finite where it must be, right shapes).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar, Literal
+
+import msgspec
+
+from protocol.arrays import NDArray, is_finite
+from protocol.kinect import N_JOINTS
+
+
+class Header(msgspec.Struct, kw_only=True):
+    """Stamp (ns, sim clock when simulated), frame, per-publisher sequence number and sender."""
+
+    stamp_ns: int = 0
+    frame_id: str = ""
+    seq: int = 0
+    source: str = ""
+
+
+class Message(msgspec.Struct, kw_only=True):
+    """Base of every wire message."""
+
+    SCHEMA_VERSION: ClassVar[int] = 1
+    header: Header = msgspec.field(default_factory=Header)
+    schema_version: int = 1
+
+    def __post_init__(self) -> None:
+        if self.schema_version > self.SCHEMA_VERSION:
+            raise ValueError(
+                f"schema_version {self.schema_version} is newer than this build's "
+                f"{self.SCHEMA_VERSION}"
+            )
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ValueError naming what is wrong; subclasses add their checks."""
+
+
+def _finite(name: str, *values: float) -> None:
+    if not is_finite(values):
+        raise ValueError(f"{name} must be finite, got {values}")
+
+
+# --------------------------------------------------------------------------- sensors
+
+class SkeletonFrame(Message):
+    """25 Kinect v2 joints (metres, camera frame) and their tracking states (0/1/2)."""
+
+    positions: NDArray  # (25, 3) float
+    states: NDArray  # (25,) uint8: 0 not tracked, 1 inferred, 2 tracked
+    body_id: int = 0
+
+    def validate(self) -> None:
+        self.positions.expect((N_JOINTS, 3), name="positions")
+        self.states.expect((N_JOINTS,), name="states")
+        st = self.states.numpy()
+        if st.min(initial=0) < 0 or st.max(initial=0) > 2:
+            raise ValueError("states must be 0, 1 or 2")
+        pos = self.positions.numpy()
+        # A lost joint may carry NaN; a joint reported as seen must be a real point.
+        if not is_finite(pos[st > 0]):
+            raise ValueError("positions of tracked or inferred joints contain NaN or inf")
+
+
+class JointState(Message):
+    """Measured joint positions (rad), velocities (rad/s) and efforts (N m)."""
+
+    names: list[str]
+    position: NDArray
+    velocity: NDArray
+    effort: NDArray
+
+    def validate(self) -> None:
+        n = len(self.names)
+        for field in ("position", "velocity", "effort"):
+            getattr(self, field).expect((n,), finite=True, name=field)
+
+
+class EndpointState(Message):
+    """Hand pose, twist and wrist wrench in the robot base frame."""
+
+    arm: str
+    position: list[float]  # x, y, z (m)
+    orientation: list[float]  # quaternion w, x, y, z
+    force: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])  # N, base frame
+    torque: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])  # N m
+    force_hand: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])  # hand frame
+    gripper_opening: float = 0.0  # m between the fingers
+
+    def validate(self) -> None:
+        for field, n in (("position", 3), ("orientation", 4), ("force", 3), ("torque", 3),
+                         ("force_hand", 3)):
+            v = getattr(self, field)
+            if len(v) != n:
+                raise ValueError(f"{field} needs {n} values, got {len(v)}")
+            _finite(field, *v)
+
+
+class CameraFrame(Message):
+    """An image with its intrinsics and the camera pose in the base frame.
+
+    Field names ``width``, ``height``, ``encoding``, ``step`` and ``data`` follow
+    foxglove.RawImage so recordings show as images. Optical frame: z forward,
+    x right, y down.
+    """
+
+    camera: str
+    width: int
+    height: int
+    encoding: Literal["rgb8", "32FC1", "mono8"]
+    step: int
+    data: bytes
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    position: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    orientation: list[float] = msgspec.field(default_factory=lambda: [1.0, 0.0, 0.0, 0.0])
+
+    BYTES_PER_PIXEL: ClassVar[dict[str, int]] = {"rgb8": 3, "32FC1": 4, "mono8": 1}
+
+    def validate(self) -> None:
+        if self.width <= 0 or self.height <= 0 or self.width * self.height > 4096 * 4096:
+            raise ValueError(f"bad image size {self.width}x{self.height}")
+        bpp = self.BYTES_PER_PIXEL[self.encoding]
+        if self.step != self.width * bpp:
+            raise ValueError(f"step {self.step} != width*{bpp}")
+        if len(self.data) != self.step * self.height:
+            raise ValueError(f"data has {len(self.data)} bytes, expected {self.step * self.height}")
+        _finite("intrinsics", self.fx, self.fy, self.cx, self.cy)
+        if len(self.position) != 3 or len(self.orientation) != 4:
+            raise ValueError("camera pose needs 3 position and 4 quaternion values")
+        _finite("camera pose", *self.position, *self.orientation)
+
+
+class ObjectDetection(msgspec.Struct, kw_only=True):
+    """One object found in an image, located in the base frame."""
+
+    label: str
+    position: list[float]  # x, y, z (m), base frame
+    pixel: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.0])  # u, v
+    yaw: float = 0.0  # rad, about base z
+    area_px: float = 0.0
+    confidence: float = 1.0
+
+    def __post_init__(self) -> None:
+        if len(self.position) != 3:
+            raise ValueError("position needs 3 values")
+        _finite("detection", *self.position, *self.pixel, self.yaw, self.area_px, self.confidence)
+
+
+class ObjectDetections(Message):
+    """All objects one camera saw in one frame."""
+
+    camera: str
+    objects: list[ObjectDetection] = msgspec.field(default_factory=list)
+
+
+# --------------------------------------------------------------------------- robot commands
+
+class JointCommand(Message):
+    """Joint position targets for one arm (rad). Only the executor publishes these."""
+
+    arm: str
+    names: list[str]
+    positions: NDArray
+    velocities: NDArray | None = None  # optional feed-forward (rad/s)
+
+    def validate(self) -> None:
+        n = len(self.names)
+        if n == 0:
+            raise ValueError("names must not be empty")
+        self.positions.expect((n,), finite=True, name="positions")
+        if self.velocities is not None:
+            self.velocities.expect((n,), finite=True, name="velocities")
+
+
+class GripperCommand(Message):
+    """Open, close, or move the fingers to an opening (m)."""
+
+    arm: str
+    command: Literal["open", "close", "position"]
+    position: float = 0.0
+    max_force: float = 20.0  # N
+
+    def validate(self) -> None:
+        _finite("gripper", self.position, self.max_force)
+
+
+class Fault(Message):
+    """Something refused or failed; ``code`` is machine-readable, ``message`` for people."""
+
+    node: str
+    code: str
+    message: str
+    key: str = ""
+
+
+class Clock(Message):
+    """Simulation time; ``header.stamp_ns`` is the sim time."""
+
+    real_time_factor: float = 1.0
+
+
+# --------------------------------------------------------------------------- simulation
+
+class PuppetState(Message):
+    """The teacher's true body (named points, base frame) and grip, to pose the sim puppet."""
+
+    names: list[str]
+    points: NDArray  # (N, 3)
+    grasping: bool = False
+    block_position: list[float] | None = None
+
+    def validate(self) -> None:
+        self.points.expect((len(self.names), 3), finite=True, name="points")
+
+
+class ObjectPose(msgspec.Struct, kw_only=True):
+    name: str
+    position: list[float]
+    orientation: list[float]  # w, x, y, z
+
+
+class SimTruth(Message):
+    """Ground-truth object poses, for evaluation only (never for control)."""
+
+    objects: list[ObjectPose] = msgspec.field(default_factory=list)
+
+
+# --------------------------------------------------------------------------- teaching and learning
+
+class MappedJoints(Message):
+    """Joint targets for one arm computed from the teacher's skeleton (or why not)."""
+
+    arm: str
+    names: list[str]
+    positions: NDArray  # (n,) rad; meaningless when ok is False
+    ok: bool = True
+    reason: str = ""
+    hand_position: list[float] | None = None  # the teacher's hand, camera frame (m)
+
+    def validate(self) -> None:
+        self.positions.expect((len(self.names),), finite=self.ok, name="positions")
+
+
+class SegmentEvent(Message):
+    """Start or end of a demonstration, found from object-hand distance."""
+
+    event: Literal["start", "end", "abort"]
+    demo_id: str
+    arm: str = "right"
+    reason: str = ""
+    start_stamp_ns: int = 0
+    end_stamp_ns: int = 0
+    thresholds: dict[str, float] = msgspec.field(default_factory=dict)
+
+
+class Lineage(msgspec.Struct, kw_only=True):
+    """Where a demonstration came from and with what settings."""
+
+    source: str = ""
+    segment_start_ns: int = 0
+    segment_end_ns: int = 0
+    segmentation: dict[str, float] = msgspec.field(default_factory=dict)
+    smoother: dict[str, float] = msgspec.field(default_factory=dict)
+
+
+class Demonstration(Message):
+    """One recorded demonstration of a skill."""
+
+    demo_id: str
+    skill: str
+    arm: str
+    joint_names: list[str]
+    times: NDArray  # (T,) s from the start
+    positions: NDArray  # (T, n) rad
+    hand_track: NDArray | None = None  # (T, 3)
+    object_track: NDArray | None = None  # (T, 3)
+    lineage: Lineage = msgspec.field(default_factory=Lineage)
+
+    def validate(self) -> None:
+        self.times.expect((None,), finite=True, name="times")
+        t = self.times.shape[0]
+        self.positions.expect((t, len(self.joint_names)), finite=True, name="positions")
+        for field in ("hand_track", "object_track"):
+            arr = getattr(self, field)
+            if arr is not None:
+                arr.expect((t, 3), name=field)
+
+
+class FitReport(msgspec.Struct, kw_only=True):
+    log_likelihood: float = math.nan
+    n_iter: int = 0
+    converged: bool = False
+    bic: float = math.nan
+
+
+class SkillModel(Message):
+    """A GMM over [t, q_1..q_n]."""
+
+    skill: str
+    variables: list[str]
+    priors: NDArray  # (K,)
+    means: NDArray  # (K, D)
+    covariances: NDArray  # (K, D, D)
+    n_states: int
+    fit: FitReport = msgspec.field(default_factory=FitReport)
+    demo_ids: list[str] = msgspec.field(default_factory=list)
+    lineage: dict[str, str] = msgspec.field(default_factory=dict)
+
+    def validate(self) -> None:
+        k, d = self.n_states, len(self.variables)
+        self.priors.expect((k,), finite=True, name="priors")
+        self.means.expect((k, d), finite=True, name="means")
+        self.covariances.expect((k, d, d), finite=True, name="covariances")
+
+
+class Trajectory(Message):
+    """A regenerated trajectory: times, mean joint positions and their covariances."""
+
+    skill: str
+    arm: str
+    joint_names: list[str]
+    times: NDArray  # (T,)
+    means: NDArray  # (T, n)
+    covariances: NDArray | None = None  # (T, n, n)
+
+    def validate(self) -> None:
+        self.times.expect((None,), finite=True, name="times")
+        t, n = self.times.shape[0], len(self.joint_names)
+        self.means.expect((t, n), finite=True, name="means")
+        if self.covariances is not None:
+            self.covariances.expect((t, n, n), finite=True, name="covariances")
+
+
+# --------------------------------------------------------------------------- task level
+
+TaskVerb = Literal["teach", "learn", "reproduce", "pause", "resume", "abort", "reset"]
+
+
+class TaskCommand(Message):
+    """An operator's command to the sequencer."""
+
+    command: TaskVerb
+    skill: str = "assembly"
+    args: dict[str, str] = msgspec.field(default_factory=dict)
+
+
+class TaskStatus(Message):
+    """The state machine's state path (e.g. ``reproduce/insert/descend``) after a transition."""
+
+    state: str
+    previous: str = ""
+    trigger: str = ""
+    cause: str = ""
+    progress: float = 0.0
+    detail: dict[str, str] = msgspec.field(default_factory=dict)
+
+
+ExecutorAction = Literal[
+    "follow", "stop", "hold", "locate", "approach", "descend", "grasp", "lift",
+    "transport", "align", "insert", "release", "retreat", "home",
+]
+
+
+class ExecutorGoal(Message):
+    """A motion for the executor; ``params`` holds numbers such as target positions."""
+
+    goal_id: str
+    action: ExecutorAction
+    arm: str = "right"
+    params: dict[str, float] = msgspec.field(default_factory=dict)
+    timeout_s: float = 30.0
+
+    def validate(self) -> None:
+        _finite("params", *self.params.values(), self.timeout_s)
+
+
+class ExecutorResult(Message):
+    """How a goal ended."""
+
+    goal_id: str
+    action: str
+    success: bool
+    cause: str = ""
+    detail: dict[str, float] = msgspec.field(default_factory=dict)
+
+
+class Health(Message):
+    """A node's vital signs, published every second."""
+
+    node: str
+    pid: int = 0
+    host: str = ""
+    uptime_s: float = 0.0
+    state: str = "running"
+    msgs_in: dict[str, int] = msgspec.field(default_factory=dict)
+    msgs_out: dict[str, int] = msgspec.field(default_factory=dict)
+    decode_errors: dict[str, int] = msgspec.field(default_factory=dict)
+    last_error: str = ""
+    rss_bytes: int = 0
+
+
+# Every message type by name, for `lfd pub`, the recorder and schema export.
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    cls.__name__: cls
+    for cls in (
+        SkeletonFrame, JointState, EndpointState, CameraFrame, ObjectDetections, JointCommand,
+        GripperCommand, Fault, Clock, PuppetState, SimTruth, MappedJoints, SegmentEvent,
+        Demonstration, SkillModel, Trajectory, TaskCommand, TaskStatus, ExecutorGoal,
+        ExecutorResult, Health,
+    )
+}

@@ -1,0 +1,424 @@
+"""The `lfd` command: run nodes, inspect the bus, record and replay, and the offline tools."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import importlib
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+from protocol import codec
+from protocol.keys import Keys
+from services import config as cfg
+from services.runtime import BusConfig, anchor_is_up, open_session
+
+log = logging.getLogger("lfd")
+
+# Modules that add their own subcommands through `register(subparsers)`.
+COMMAND_MODULES = (
+    "services.smoother.commands",
+    "services.mapper.commands",
+    "services.learner.commands",
+    "sim_bridge.commands",
+    "services.demo",
+)
+
+
+# --------------------------------------------------------------------------- bus flags
+
+def add_bus_flags(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("Zenoh bus")
+    g.add_argument("--config", help="TOML file: [bus] and per-node tables, overridden by flags")
+    g.add_argument("--mode", choices=["peer", "client", "router"], help="Zenoh session mode")
+    g.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="listen endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="connect endpoint, e.g. tcp/10.0.0.2:7447 (repeatable)")
+    g.add_argument("--robot", help="robot name in keys (default baxter)")
+    g.add_argument("--port", type=int, help="embedded default port on 127.0.0.1 (default 7447)")
+    g.add_argument("--multicast", action="store_true", default=None,
+                   help="enable multicast scouting (LANs only)")
+    g.add_argument("--zenoh-config", help="a Zenoh JSON5 config file applied first")
+    g.add_argument("--user", help="user name for a router with access control")
+    g.add_argument("--password", help="password for a router with access control")
+
+
+def bus_from_args(args: argparse.Namespace) -> BusConfig:
+    overrides = {k: getattr(args, k) for k in ("mode", "listen", "connect", "robot", "port",
+                                               "multicast", "zenoh_config", "user", "password")
+                 if getattr(args, k, None) is not None}
+    doc = cfg.read_toml(getattr(args, "config", None))
+    table = dict(doc.get("bus", {}))
+    table.update(overrides)
+    return cfg.build(BusConfig, table, source=f"{getattr(args, 'config', None) or 'defaults'} [bus]")
+
+
+def bus_args(args: argparse.Namespace) -> list[str]:
+    """The bus flags again, to hand to child processes."""
+    out: list[str] = []
+    for name in ("config", "mode", "robot", "port", "zenoh_config", "user", "password"):
+        value = getattr(args, name, None)
+        if value is not None:
+            out += [f"--{name.replace('_', '-')}", str(value)]
+    for name in ("listen", "connect"):
+        for value in getattr(args, name, None) or []:
+            out += [f"--{name}", value]
+    if getattr(args, "multicast", None):
+        out.append("--multicast")
+    return out
+
+
+def _setup_logging(verbose: bool) -> None:
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
+                        format="%(asctime)s %(levelname).1s %(name)s: %(message)s",
+                        datefmt="%H:%M:%S")
+
+
+# --------------------------------------------------------------------------- run / up / router
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from services.registry import UnknownNodeError, available_nodes, node_class
+
+    if args.node == "list":
+        print("\n".join(available_nodes()))
+        return 0
+    try:
+        cls = node_class(args.node)
+    except UnknownNodeError as err:
+        print(f"lfd run: {err}", file=sys.stderr)
+        return 2
+    parser = argparse.ArgumentParser(prog=f"lfd run {args.node}",
+                                     description=(cls.__doc__ or "").strip())
+    add_bus_flags(parser)
+    cfg.add_config_flags(parser, cls.Config)
+    node_args = parser.parse_args(args.node_args)
+    try:
+        bus = bus_from_args(node_args)
+        node_cfg = cfg.load(cls.Config, node_args.config, args.node,
+                            cfg.overrides_from_args(node_args))
+    except cfg.ConfigError as err:
+        print(f"lfd run {args.node}: {err}", file=sys.stderr)
+        return 2
+    return asyncio.run(cls(node_cfg, bus).run())
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    from services.registry import available_nodes
+    from services.supervisor import ChildSpec, Supervisor
+
+    names = [n for part in (args.nodes or []) for n in part.split(",") if n] or [
+        n for n in available_nodes() if n not in ("replay", "skeleton_replay", "recorder")]
+    try:
+        bus = bus_from_args(args)
+    except cfg.ConfigError as err:
+        print(f"lfd up: {err}", file=sys.stderr)
+        return 2
+    specs = [ChildSpec(n) for n in names]
+    print(f"lfd up: starting {', '.join(names)}; logs in {args.log_dir}", flush=True)
+    sup = Supervisor(specs, common_args=bus_args(args), bus=bus,
+                     log_dir=Path(args.log_dir) if args.log_dir else None)
+    return sup.run(duration_s=args.duration)
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    import signal
+
+    import zenoh
+
+    try:
+        conf = zenoh.Config.from_file(args.router_config)
+    except Exception as err:
+        print(f"lfd router: cannot read {args.router_config}: {err}", file=sys.stderr)
+        return 2
+    conf.insert_json5("mode", '"router"')
+    session = zenoh.open(conf)
+    print(f"lfd router: running as {session.zid()} (Ctrl-C stops)", flush=True)
+    stopping = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stopping.append(1))
+    while not stopping:
+        time.sleep(0.1)
+    session.close()
+    return 0
+
+
+# --------------------------------------------------------------------------- inspect
+
+def _open(args: argparse.Namespace):
+    bus = bus_from_args(args)
+    return bus, Keys(bus.robot), open_session(bus, take_anchor=False)
+
+
+def _full_key(keys: Keys, key: str) -> str:
+    """Accept keys with or without the lfd/{robot}/ prefix."""
+    return key if key.startswith("lfd/") else keys.prefix + key
+
+
+def cmd_echo(args: argparse.Namespace) -> int:
+    import queue
+
+    bus, keys, session = _open(args)
+    expr = _full_key(keys, args.key)
+    q: queue.Queue[tuple[str, bytes]] = queue.Queue()
+    sub = session.declare_subscriber(expr, lambda s: q.put((str(s.key_expr), s.payload.to_bytes())))
+    count, deadline = 0, time.monotonic() + args.timeout if args.timeout else None
+    try:
+        while not args.count or count < args.count:
+            remaining = None if deadline is None else deadline - time.monotonic()
+            if remaining is not None and remaining <= 0:
+                break
+            try:
+                key, payload = q.get(timeout=min(remaining or 0.5, 0.5))
+            except queue.Empty:
+                continue
+            try:
+                msg_type = keys.type_of(key)
+                if msg_type is None:
+                    continue
+                msg = codec.decode(payload, msg_type, key)
+                body = codec.to_json_obj(msg)
+                if args.brief:
+                    body = {k: v for k, v in body.items() if not isinstance(v, dict | list)
+                            or k == "header"}
+                line = json.dumps({"key": key, "type": msg_type.__name__, "msg": body})
+            except (codec.DecodeError, LookupError) as err:
+                line = json.dumps({"key": key, "error": str(err)})
+            print(line, flush=True)
+            count += 1
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sub.undeclare()
+        session.close()
+    return 0 if (not args.count or count >= args.count) else 1
+
+
+def cmd_pub(args: argparse.Namespace) -> int:
+    try:
+        msg_type = codec.message_type(args.type)
+    except ValueError as err:
+        print(f"lfd pub: {err}", file=sys.stderr)
+        return 2
+    bus = bus_from_args(args)
+    keys = Keys(bus.robot)
+    key = _full_key(keys, args.key)
+    try:
+        expected = keys.type_of(key)
+    except LookupError as err:
+        print(f"lfd pub: {err}", file=sys.stderr)
+        return 2
+    if expected is not msg_type:
+        print(f"lfd pub: key {key} carries {expected.__name__ if expected else 'no messages'},"
+              f" not {args.type}", file=sys.stderr)
+        return 2
+    try:
+        msg = codec.from_json(args.json, msg_type, key)
+    except codec.DecodeError as err:
+        print(f"lfd pub: {err}", file=sys.stderr)
+        return 2
+    msg.header.stamp_ns = msg.header.stamp_ns or time.time_ns()
+    msg.header.source = msg.header.source or "lfd-pub"
+    session = open_session(bus, take_anchor=False)
+    try:
+        pub = session.declare_publisher(key)
+        # Wait briefly for a subscriber so a one-shot put is not lost to route setup.
+        deadline = time.monotonic() + args.wait
+        while time.monotonic() < deadline and not pub.matching_status.matching:
+            time.sleep(0.02)
+        for _ in range(args.repeat):
+            pub.put(codec.encode(msg))
+        time.sleep(0.1)
+        pub.undeclare()
+    finally:
+        session.close()
+    print(f"published {args.type} on {key}")
+    return 0
+
+
+def cmd_nodes(args: argparse.Namespace) -> int:
+    bus, keys, session = _open(args)
+    health: dict[str, dict] = {}
+
+    def on_health(sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            msg = codec.decode(sample.payload.to_bytes(), keys.type_of(key), key)
+            health[msg.node] = codec.to_json_obj(msg)
+        except (codec.DecodeError, LookupError):
+            pass
+
+    sub = session.declare_subscriber(keys.pattern("health"), on_health)
+    time.sleep(args.wait)  # health arrives every second; routes need a moment too
+    alive = sorted(str(r.ok.key_expr).rsplit("/", 1)[-1]
+                   for r in session.liveliness().get(keys.pattern("alive"), timeout=1.0)
+                   if r.ok is not None)
+    sub.undeclare()
+    session.close()
+    rows = []
+    for name in sorted(set(alive) | set(health)):
+        h = health.get(name, {})
+        rows.append({"node": name, "alive": name in alive, "host": h.get("host", ""),
+                     "pid": h.get("pid", ""), "uptime_s": round(h.get("uptime_s", 0.0), 1),
+                     "in": sum(h.get("msgs_in", {}).values()),
+                     "out": sum(h.get("msgs_out", {}).values()),
+                     "decode_errors": sum(h.get("decode_errors", {}).values()),
+                     "rss_mb": round(h.get("rss_bytes", 0) / 2**20, 1),
+                     "last_error": h.get("last_error", "")})
+    if args.json:
+        print(json.dumps(rows, indent=1))
+        return 0
+    if not rows:
+        where = "" if bus.listen or bus.connect or anchor_is_up(bus.port) else (
+            f" (nothing listens on 127.0.0.1:{bus.port})")
+        print(f"no nodes alive{where}")
+        return 0
+    cols = ["node", "alive", "host", "pid", "uptime_s", "in", "out", "decode_errors", "rss_mb",
+            "last_error"]
+    widths = {c: max(len(c), *(len(str(r[c])) for r in rows)) for c in cols}
+    print("  ".join(c.ljust(widths[c]) for c in cols))
+    for r in rows:
+        print("  ".join(str(r[c]).ljust(widths[c]) for c in cols))
+    return 0
+
+
+# --------------------------------------------------------------------------- record / replay
+
+def _run_node(node_kind: str, table: dict, args: argparse.Namespace) -> int:
+    from services.registry import node_class
+
+    cls = node_class(node_kind)
+    try:
+        bus = bus_from_args(args)
+        node_cfg = cfg.build(cls.Config, table, source=f"lfd {node_kind}")
+    except cfg.ConfigError as err:
+        print(f"lfd {node_kind}: {err}", file=sys.stderr)
+        return 2
+    return asyncio.run(cls(node_cfg, bus).run())
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    table = {"output": args.output, "duration_s": args.duration, "name": f"record-{time.time_ns() % 100000}"}
+    if args.keys:
+        keys = Keys(args.robot or "baxter")
+        table["keys"] = _full_key(keys, args.keys)
+    code = _run_node("recorder", table, args)
+    print(f"wrote {args.output}")
+    return code
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    if not Path(args.input).is_file():
+        print(f"lfd replay: no such file {args.input}", file=sys.stderr)
+        return 2
+    table = {"input": args.input, "speed": args.speed, "fast": args.fast,
+             "name": f"replay-{time.time_ns() % 100000}"}
+    return _run_node("replay", table, args)
+
+
+# --------------------------------------------------------------------------- parser
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="lfd",
+        description="lfd-assembly: teach a (simulated) Baxter assembly skills from human "
+                    "demonstration. Nodes talk over Zenoh on lfd/{robot}/... keys.")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("run", help="run one node as a long-lived daemon",
+                       description="Run one node until SIGINT/SIGTERM. `lfd run NODE --help` "
+                                   "lists the node's config fields; `lfd run list` the nodes.")
+    p.add_argument("node", help="node name, or `list`")
+    p.add_argument("node_args", nargs=argparse.REMAINDER, help="bus flags and config overrides")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("up", help="run a set of nodes here, each its own process, restarted on crash",
+                       description="Start nodes as child processes; a crashed node is restarted "
+                                   "with back-off. Ctrl-C stops them all.")
+    p.add_argument("--nodes", action="append", help="comma-separated node names (default: all built)")
+    p.add_argument("--log-dir", default="lfd-logs", help="one log file per node here")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0 = never)")
+    add_bus_flags(p)
+    p.set_defaults(func=cmd_up)
+
+    p = sub.add_parser("nodes", help="who is alive, with their health",
+                       description="List nodes by liveliness token, with their last health report.")
+    p.add_argument("--wait", type=float, default=1.5, help="seconds to listen for health")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    add_bus_flags(p)
+    p.set_defaults(func=cmd_nodes)
+
+    p = sub.add_parser("echo", help="print decoded messages on a key, one JSON line each",
+                       description="Subscribe to KEY (wildcards allowed, prefix lfd/{robot}/ "
+                                   "optional) and print each decoded message on one line.")
+    p.add_argument("key", nargs="?", default="**")
+    p.add_argument("--count", type=int, default=0, help="stop after N messages")
+    p.add_argument("--timeout", type=float, default=0.0, help="stop after S seconds")
+    p.add_argument("--brief", action="store_true", help="leave out arrays and nested fields")
+    add_bus_flags(p)
+    p.set_defaults(func=cmd_echo)
+
+    p = sub.add_parser("pub", help="publish one message given as JSON",
+                       description="Publish one TYPE message on KEY, e.g. "
+                                   "lfd pub lfd/baxter/task/cmd TaskCommand '{\"command\": \"teach\"}'")
+    p.add_argument("key")
+    p.add_argument("type", help="message type name, e.g. TaskCommand")
+    p.add_argument("json", help="the message as JSON (header optional)")
+    p.add_argument("--wait", type=float, default=1.0, help="seconds to wait for a subscriber")
+    p.add_argument("--repeat", type=int, default=1, help=argparse.SUPPRESS)
+    add_bus_flags(p)
+    p.set_defaults(func=cmd_pub)
+
+    p = sub.add_parser("record", help="record messages to an MCAP file",
+                       description="Write every message on the keys to FILE.mcap, one JSON channel "
+                                   "per key with its schema (opens in Foxglove).")
+    p.add_argument("-o", "--output", required=True, help="the MCAP file")
+    p.add_argument("--keys", help="key expression (default: lfd/{robot}/**)")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after S seconds")
+    add_bus_flags(p)
+    p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("replay", help="republish an MCAP recording",
+                       description="Play FILE.mcap back onto the bus with its original timing.")
+    p.add_argument("input", help="the MCAP file")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--speed", type=float, default=1.0, help="speed factor (2 = twice as fast)")
+    g.add_argument("--fast", action="store_true", help="as fast as possible")
+    add_bus_flags(p)
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("router", help="run a Zenoh router from a JSON5 config",
+                       description="Open a Zenoh session in router mode (see deploy/).")
+    p.add_argument("--config", dest="router_config", required=True, help="JSON5 router config")
+    p.set_defaults(func=cmd_router)
+
+    for module_name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as err:
+            if err.name and module_name.startswith(err.name):
+                continue  # that part of the system is not built yet
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _setup_logging(args.verbose)
+    try:
+        return int(args.func(args) or 0)
+    except cfg.ConfigError as err:
+        print(f"lfd {args.command}: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

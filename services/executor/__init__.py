@@ -1,0 +1,2 @@
+"""Executor: the only writer to the robot. Pure cores (``ik``, ``motions``, ``safety``) plus a
+thin node around them."""

@@ -1,0 +1,419 @@
+"""Motion generators for reproduction (pure: arrays in, arrays out; thesis §5.2.3, Algorithm 1).
+
+- :func:`min_jerk`: joint-space point-to-point move with zero end velocity and acceleration;
+- :func:`cartesian_line`: straight hand line, gripper down, joint waypoints by IK (approach
+  from 38 cm above the table, descend, lift, retreat), refused if any point is unreachable;
+- :func:`retarget`: a learned joint trajectory bent smoothly onto new end points;
+- :func:`transport_plan`: learned S0, S1, E0, E1 drive the carry, the wrist keeps the gripper
+  pointing down (:func:`services.executor.ik.solve_wrist_down` at every step);
+- :class:`GuardedInsert`: the press-on loop, one small descent per update until the force
+  threshold (14 N in the thesis), with an abort force, a timeout and a travel limit;
+- :func:`align_correction`: the last-centimetre correction from the perceived A-B offset.
+
+Plans are returned as :class:`Plan` (``ok``/``reason`` plus time-stamped waypoints) rather
+than raised errors, so the executor can report a refusal as a task fault with its cause.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+
+from protocol.baxter import LOWER, MAX_SPEED, UPPER
+from services.executor import ik
+
+N_JOINTS = 7
+# Thesis §3.3.2: the gripper starts 38 cm above the workbench and approaches from there.
+APPROACH_HEIGHT = 0.38  # m above the table surface
+ARM4 = slice(0, 4)  # S0, S1, E0, E1: the joints a learned transport trajectory drives
+WRIST = slice(4, 7)  # W0, W1, W2: solved to keep the gripper pointing down
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Time-stamped joint waypoints, or a refusal (``ok`` False, ``reason`` says why)."""
+
+    ok: bool
+    reason: str
+    times: np.ndarray  # (N,) s from the start of the motion; empty when refused
+    q: np.ndarray  # (N, 7) joint waypoints; empty when refused
+    points: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))  # (N, 3) hand path
+
+    @staticmethod
+    def refused(reason: str) -> Plan:
+        return Plan(False, reason, np.empty(0), np.empty((0, N_JOINTS)))
+
+
+# --------------------------------------------------------------------------- min-jerk
+
+
+def min_jerk_s(tau: np.ndarray) -> np.ndarray:
+    """Minimum-jerk phase s = 10 t^3 - 15 t^4 + 6 t^5 for t in [0, 1] (clipped outside)."""
+    t = np.clip(np.asarray(tau, dtype=float), 0.0, 1.0)
+    return t * t * t * (10.0 + t * (-15.0 + 6.0 * t))
+
+
+def _sample_times(duration: float, dt: float) -> np.ndarray:
+    """Uniform times from 0 to ``duration`` inclusive, spacing <= ``dt``."""
+    n = int(math.ceil(duration / dt - 1e-9)) + 1
+    return np.linspace(0.0, duration, max(n, 2))
+
+
+def min_jerk(q0: np.ndarray, q1: np.ndarray, duration: float,
+             dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Times (N,) and joint waypoints (N, n) of a minimum-jerk move from ``q0`` to ``q1``.
+
+    Starts and ends at rest (zero velocity and acceleration); the peak speed is
+    1.875 * |q1 - q0| / duration, reached half-way."""
+    q0 = np.asarray(q0, dtype=float)
+    q1 = np.asarray(q1, dtype=float)
+    if q0.shape != q1.shape or q0.ndim != 1:
+        raise ValueError("q0 and q1 must be vectors of the same length")
+    if not (np.isfinite(q0).all() and np.isfinite(q1).all()):
+        raise ValueError("q0 and q1 must be finite")
+    if not (math.isfinite(duration) and duration > 0 and math.isfinite(dt) and dt > 0):
+        raise ValueError("duration and dt must be finite and > 0")
+    times = _sample_times(duration, dt)
+    s = min_jerk_s(times / duration)
+    q = q0 + s[:, None] * (q1 - q0)
+    q[-1] = q1  # exact end point, no rounding residue
+    return times, q
+
+
+def min_jerk_duration(q0: np.ndarray, q1: np.ndarray, speed_fraction: float = 0.5,
+                      max_speed: np.ndarray = MAX_SPEED) -> float:
+    """Shortest min-jerk duration keeping every joint under ``speed_fraction`` of its limit."""
+    dq = np.abs(np.asarray(q1, dtype=float) - np.asarray(q0, dtype=float))
+    return float(max(np.max(1.875 * dq / (speed_fraction * max_speed)), 1e-3))
+
+
+# --------------------------------------------------------------------------- Cartesian line
+
+# IK settings for path points: no random restarts (a restart may land on another arm branch
+# and the waypoints would jump); the previous waypoint is the seed and the rest posture.
+LINE_IK = ik.IKConfig(restarts=0)
+
+
+def _speed_factor(times: np.ndarray, q: np.ndarray, max_speed: np.ndarray) -> float:
+    """How much slower than planned the path must run to respect ``max_speed`` (>= 0)."""
+    if len(times) < 2:
+        return 0.0
+    vel = np.abs(np.diff(q, axis=0)) / np.diff(times)[:, None]
+    return float(np.max(vel / max_speed))
+
+
+def cartesian_line(arm: str, q_start: np.ndarray, p_from: np.ndarray, p_to: np.ndarray,
+                   yaw: float, speed: float, dt: float, *, speed_fraction: float = 0.8,
+                   max_slowdown: float = 4.0, config: ik.IKConfig = LINE_IK) -> Plan:
+    """Joint waypoints moving the hand on a straight line ``p_from`` -> ``p_to`` with the
+    gripper pointing down at ``yaw``.
+
+    The hand follows a minimum-jerk time law whose peak Cartesian speed is ``speed`` (m/s), so
+    the motion starts and ends at rest. Each waypoint is solved by IK seeded from the previous
+    one (the first from ``q_start``; if the arm is not at ``p_from`` the caller moves it to
+    ``plan.q[0]`` first). If the joints would exceed ``speed_fraction`` of Baxter's speed
+    limits, the whole line is slowed uniformly (up to ``max_slowdown`` times: more means a
+    singularity or a branch switch, refused). Any unreachable point refuses the whole line."""
+    q_start = np.asarray(q_start, dtype=float)
+    p_from = np.asarray(p_from, dtype=float)
+    p_to = np.asarray(p_to, dtype=float)
+    if q_start.shape != (N_JOINTS,) or p_from.shape != (3,) or p_to.shape != (3,):
+        return Plan.refused("invalid: q_start must be (7,), p_from and p_to (3,)")
+    if not (np.isfinite(q_start).all() and np.isfinite(p_from).all()
+            and np.isfinite(p_to).all() and math.isfinite(yaw)):
+        return Plan.refused("invalid: non-finite input")
+    if not (math.isfinite(speed) and speed > 0 and math.isfinite(dt) and dt > 0):
+        return Plan.refused("invalid: speed and dt must be > 0")
+    length = float(np.linalg.norm(p_to - p_from))
+    duration = max(1.875 * length / speed, dt)
+    limit = speed_fraction * MAX_SPEED
+    for _ in range(3):  # plan, and re-plan slower if the joints would be too fast
+        times = _sample_times(duration, dt)
+        s = min_jerk_s(times / duration)
+        points = p_from + s[:, None] * (p_to - p_from)
+        q = np.empty((len(times), N_JOINTS))
+        prev = np.clip(q_start, LOWER, UPPER)
+        for k, p in enumerate(points):
+            r = ik.solve_down(arm, p, yaw, prev, q_rest=prev, config=config)
+            if not r.ok:
+                # Once more with the rest posture and restarts before refusing the line.
+                r = ik.solve_down(arm, p, yaw, prev, q_rest=q_start)
+            if not r.ok:
+                return Plan.refused(f"unreachable: line point {k}/{len(points) - 1} at "
+                                    f"{np.round(p, 3).tolist()}: {r.reason}")
+            q[k] = r.q
+            prev = r.q
+        factor = _speed_factor(times, q, limit)
+        if factor <= 1.0 + 1e-9:
+            return Plan(True, "", times, q, points)
+        if factor * duration / max(1.875 * length / speed, dt) > max_slowdown:
+            break
+        duration *= factor * 1.02
+    return Plan.refused(f"refused: line needs joint speeds {factor:.1f}x the allowed ones "
+                        "(singularity or IK branch switch on the way)")
+
+
+# --------------------------------------------------------------------------- retargeting
+
+
+def _phase(n: int, times: np.ndarray | None, blend: str) -> np.ndarray:
+    if times is None:
+        tau = np.linspace(0.0, 1.0, n)
+    else:
+        times = np.asarray(times, dtype=float)
+        if times.shape != (n,) or not np.isfinite(times).all() or np.any(np.diff(times) <= 0):
+            raise ValueError("times must be (T,), finite and strictly increasing")
+        tau = (times - times[0]) / (times[-1] - times[0])
+    if blend == "linear":
+        return tau
+    if blend == "min_jerk":
+        return min_jerk_s(tau)
+    raise ValueError(f"blend must be 'linear' or 'min_jerk', got {blend!r}")
+
+
+def retarget(trajectory_q: np.ndarray, q_start_actual: np.ndarray, q_end_goal: np.ndarray,
+             blend: Literal["linear", "min_jerk"] = "min_jerk",
+             times: np.ndarray | None = None) -> np.ndarray:
+    """The learned trajectory (T, n) moved to start at ``q_start_actual`` and end at
+    ``q_end_goal``, keeping its shape.
+
+    offset(t) = (1 - s(t)) (q_start_actual - traj[0]) + s(t) (q_end_goal - traj[-1]), with s
+    going smoothly from 0 to 1 over the samples (or over ``times`` when given). "min_jerk"
+    makes the offset's velocity zero at both ends, so the start and end velocities of the
+    learned motion are kept too; "linear" adds a constant velocity. No joint limits here: the
+    caller checks them (transport_plan does), and the safety layer clamps anyway."""
+    traj = np.asarray(trajectory_q, dtype=float)
+    if traj.ndim != 2 or traj.shape[0] < 2:
+        raise ValueError("trajectory_q must be (T, n) with T >= 2")
+    a = np.asarray(q_start_actual, dtype=float)
+    b = np.asarray(q_end_goal, dtype=float)
+    if a.shape != (traj.shape[1],) or b.shape != (traj.shape[1],):
+        raise ValueError("end points must have one value per trajectory column")
+    if not (np.isfinite(traj).all() and np.isfinite(a).all() and np.isfinite(b).all()):
+        raise ValueError("trajectory and end points must be finite")
+    s = _phase(traj.shape[0], times, blend)[:, None]
+    out = traj + (1.0 - s) * (a - traj[0]) + s * (b - traj[-1])
+    out[0], out[-1] = a, b  # exact, free of rounding residue
+    return out
+
+
+# --------------------------------------------------------------------------- transport
+
+# Wrist solves during transport: no random restarts (they could flip the wrist branch).
+TRANSPORT_IK = ik.IKConfig(restarts=0)
+
+
+def transport_plan(arm: str, learned: np.ndarray, times: np.ndarray, q_after_grasp: np.ndarray,
+                   q_above_b: np.ndarray, yaw: float, *, limit_slack: float = 0.05,
+                   speed_fraction: float = 1.0, max_slowdown: float = 4.0,
+                   config: ik.IKConfig = TRANSPORT_IK) -> Plan:
+    """The carry from the grasp to above B: (T, 7) joint waypoints.
+
+    ``learned`` (T, 4) are the learned S0, S1, E0, E1, retargeted (min-jerk blend) to start at
+    ``q_after_grasp[:4]`` and end at ``q_above_b[:4]``. At every step the wrist (W0, W1, W2) is
+    solved so the gripper points down, its yaw turning smoothly (same phase) from the yaw at
+    the grasp to ``yaw`` the short way round. The first wrist solve is seeded with the grasp
+    wrist, each later one with the previous solution, so the wrist stays on one branch.
+
+    Refused when the retargeted arm joints leave the limits by more than ``limit_slack`` rad
+    (less is clipped), when the wrist cannot point down at some step, or when respecting the
+    speed limits would need more than ``max_slowdown`` times the learned duration; a smaller
+    slowdown is applied (times stretched) and said in ``reason``."""
+    learned = np.asarray(learned, dtype=float)
+    times = np.asarray(times, dtype=float)
+    qa = np.asarray(q_after_grasp, dtype=float)
+    qb = np.asarray(q_above_b, dtype=float)
+    if learned.ndim != 2 or learned.shape[1] != 4 or learned.shape[0] < 2:
+        return Plan.refused("invalid: learned must be (T, 4) with T >= 2 (S0, S1, E0, E1)")
+    if times.shape != (learned.shape[0],) or np.any(np.diff(times) <= 0):
+        return Plan.refused("invalid: times must be (T,) and strictly increasing")
+    if qa.shape != (N_JOINTS,) or qb.shape != (N_JOINTS,):
+        return Plan.refused("invalid: q_after_grasp and q_above_b must be (7,)")
+    if not (np.isfinite(learned).all() and np.isfinite(times).all() and np.isfinite(qa).all()
+            and np.isfinite(qb).all() and math.isfinite(yaw)):
+        return Plan.refused("invalid: non-finite input")
+    arm4 = retarget(learned, qa[ARM4], qb[ARM4], blend="min_jerk", times=times)
+    excess = np.maximum(LOWER[ARM4] - arm4, arm4 - UPPER[ARM4]).max()
+    if excess > limit_slack:
+        return Plan.refused(f"refused: retargeted trajectory leaves the joint limits by "
+                            f"{excess:.3f} rad")
+    arm4 = np.clip(arm4, LOWER[ARM4], UPPER[ARM4])
+    s = _phase(len(times), times, "min_jerk")
+    yaw0 = ik.hand_yaw(ik.fk_hand(arm, qa)[:3, :3])
+    yaw1 = yaw0 + ik.wrap_angle(yaw - yaw0)
+    q = np.empty((len(times), N_JOINTS))
+    wrist = qa[WRIST].copy()
+    for k in range(len(times)):
+        seed = np.concatenate([arm4[k], wrist])
+        r = ik.solve_wrist_down(arm, seed, yaw0 + s[k] * (yaw1 - yaw0), config)
+        if not r.ok:
+            return Plan.refused(f"unreachable: wrist cannot point down at step {k} "
+                                f"(t={times[k] - times[0]:.2f} s): {r.reason}")
+        q[k] = r.q
+        wrist = r.q[WRIST]
+    t = times - times[0]
+    factor = _speed_factor(t, q, speed_fraction * MAX_SPEED)
+    reason = ""
+    if factor > max_slowdown:
+        return Plan.refused(f"refused: transport needs joint speeds {factor:.1f}x the allowed "
+                            "ones (wrist near a singularity, or a fast demonstration)")
+    if factor > 1.0:
+        t = t * factor
+        reason = f"slowed {factor:.2f}x to respect joint speed limits"
+    points = ik.fk_hand(arm, q)[:, :3, 3]
+    return Plan(True, reason, t, q, points)
+
+
+# --------------------------------------------------------------------------- guarded insert
+
+InsertOutcome = Literal["descend", "seated", "force_limit", "timeout", "travel_limit", "fault"]
+
+
+@dataclass(frozen=True)
+class InsertConfig:
+    """The press-on guard (thesis Algorithm 1, lines 28-31: move down while F_p < F_0)."""
+
+    step: float = 0.001  # m the target descends per update
+    seat_force: float = 14.0  # N along the press axis that means "seated" (thesis F_0)
+    abort_force: float = 25.0  # N: above this something is jammed; stop at once
+    seat_samples: int = 1  # consecutive updates at >= seat_force needed (1: first one)
+    timeout: float = 10.0  # s from the start of the insert
+    max_travel: float = 0.03  # m: descending further than this below the start is a miss
+    max_lead: float = 0.01  # m: the target never runs further than this below the hand
+
+    def __post_init__(self) -> None:
+        for name in ("step", "seat_force", "abort_force", "timeout", "max_travel", "max_lead"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"InsertConfig.{name} must be a finite number > 0")
+        if self.abort_force <= self.seat_force:
+            raise ValueError("InsertConfig.abort_force must exceed seat_force")
+        if self.step > self.max_travel:
+            raise ValueError("InsertConfig.step must not exceed max_travel")
+        if self.seat_samples < 1:
+            raise ValueError("InsertConfig.seat_samples must be >= 1")
+
+
+@dataclass(frozen=True)
+class InsertDecision:
+    """One update's answer: command ``target_z``; ``outcome`` "descend" means keep going."""
+
+    outcome: InsertOutcome
+    target_z: float  # m, hand z to command next (on a terminal outcome: where to hold)
+    reason: str
+
+    @property
+    def terminal(self) -> bool:
+        return self.outcome != "descend"
+
+
+@dataclass(frozen=True)
+class GuardedInsert:
+    """Pure state of a guarded press: ``update`` returns the next state and a decision.
+
+    ``force`` is the measured force along the press axis, positive when pressing (the
+    reaction of B pushing back), e.g. minus the wrist force z for a gripper pointing down.
+    Checks in order: bad input -> fault; force >= abort_force -> force_limit;
+    force >= seat_force (for seat_samples updates) -> seated; past timeout -> timeout;
+    hand below start - max_travel -> travel_limit; else descend one step. Terminal outcomes
+    hold at the measured z (the press relaxes) and are sticky."""
+
+    config: InsertConfig
+    z_start: float
+    t_start: float
+    target_z: float
+    seat_count: int = 0
+    outcome: InsertOutcome = "descend"
+    final_z: float | None = None
+
+    @classmethod
+    def start(cls, z: float, t: float, config: InsertConfig | None = None) -> GuardedInsert:
+        if not (math.isfinite(z) and math.isfinite(t)):
+            raise ValueError("start z and t must be finite")
+        return cls(config or InsertConfig(), z, t, z)
+
+    def _end(self, outcome: InsertOutcome, z: float, reason: str,
+             ) -> tuple[GuardedInsert, InsertDecision]:
+        state = replace(self, outcome=outcome, final_z=z, target_z=z)
+        return state, InsertDecision(outcome, z, reason)
+
+    def update(self, z: float, force: float, t: float) -> tuple[GuardedInsert, InsertDecision]:
+        """Next state and decision for hand height ``z`` (m), ``force`` (N) at time ``t`` (s)."""
+        c = self.config
+        if self.outcome != "descend":
+            hold = self.final_z if self.final_z is not None else self.target_z
+            return self, InsertDecision(self.outcome, hold, "already finished")
+        if not (math.isfinite(z) and math.isfinite(force) and math.isfinite(t)):
+            # Cannot trust the measurement: stop descending, keep the last command.
+            return self._end("fault", self.target_z,
+                             f"fault: non-finite input (z={z}, force={force}, t={t})")
+        if force >= c.abort_force:
+            return self._end("force_limit", z, f"force_limit: {force:.1f} N >= "
+                                               f"{c.abort_force:.1f} N")
+        count = self.seat_count + 1 if force >= c.seat_force else 0
+        if count >= c.seat_samples:
+            return self._end("seated", z, f"seated: {force:.1f} N >= {c.seat_force:.1f} N "
+                                          f"after {self.z_start - z:.4f} m")
+        if t - self.t_start > c.timeout:
+            return self._end("timeout", z, f"timeout: {t - self.t_start:.2f} s > "
+                                           f"{c.timeout:.2f} s at {force:.1f} N")
+        floor = self.z_start - c.max_travel
+        if z <= floor + 1e-4:
+            return self._end("travel_limit", z, f"travel_limit: descended "
+                                                f"{self.z_start - z:.4f} m without seating")
+        target = max(self.target_z - c.step, z - c.max_lead, floor)
+        state = replace(self, target_z=target, seat_count=count)
+        return state, InsertDecision("descend", target, "")
+
+
+# --------------------------------------------------------------------------- alignment
+
+
+@dataclass(frozen=True)
+class Correction:
+    """The corrected target, or a refusal (``ok`` False: ``target`` is the uncorrected one)."""
+
+    ok: bool
+    target: np.ndarray  # same shape as the target given (2,) or (3,); z unchanged
+    offset: np.ndarray  # (2,) xy correction applied (zeros when refused)
+    reason: str
+
+
+def align_correction(perceived_a_xy: np.ndarray, perceived_b_xy: np.ndarray,
+                     current_target: np.ndarray, *, max_correction: float = 0.03,
+                     gain: float = 1.0) -> Correction:
+    """Shift ``current_target`` by the perceived offset from A (held) to B (on the table).
+
+    The hand moves by gain * (B - A) in xy so that A ends over B (thesis §5.2.1: the A-B
+    distance as feedback after the planned trajectory). Corrections larger than
+    ``max_correction`` (m) are refused: so large an error means perception or the grasp is
+    wrong, and a blind move of that size near the table is not a "last centimetre"."""
+    a = np.asarray(perceived_a_xy, dtype=float)
+    b = np.asarray(perceived_b_xy, dtype=float)
+    tgt = np.asarray(current_target, dtype=float)
+    zero = np.zeros(2)
+    if a.shape != (2,) or b.shape != (2,) or tgt.shape not in ((2,), (3,)):
+        return Correction(False, tgt.copy(), zero, "invalid: a, b must be (2,), target (2,)/(3,)")
+    if not (np.isfinite(a).all() and np.isfinite(b).all() and np.isfinite(tgt).all()):
+        return Correction(False, np.nan_to_num(tgt), zero, "invalid: non-finite input")
+    if not (0 < gain <= 1 and max_correction > 0):
+        return Correction(False, tgt.copy(), zero, "invalid: need 0 < gain <= 1, max > 0")
+    offset = gain * (b - a)
+    size = float(np.linalg.norm(offset))
+    if size > max_correction:
+        return Correction(False, tgt.copy(), zero,
+                          f"refused: A-B correction {size * 1e3:.1f} mm > "
+                          f"{max_correction * 1e3:.1f} mm")
+    out = tgt.copy()
+    out[:2] += offset
+    return Correction(True, out, offset, "")
+
+
+__all__ = [
+    "APPROACH_HEIGHT", "ARM4", "Correction", "GuardedInsert", "InsertConfig", "InsertDecision", "InsertOutcome",
+    "LINE_IK", "Plan", "TRANSPORT_IK", "WRIST", "align_correction", "cartesian_line",
+    "min_jerk", "min_jerk_duration", "min_jerk_s", "retarget", "transport_plan",
+]

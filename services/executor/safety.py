@@ -1,0 +1,296 @@
+"""The safety layer between every joint target and the robot (pure: arrays in, arrays out).
+
+In the style of lerobot's ``ensure_safe_goal_position``: each guard is a small pure function
+that returns what it would send plus what it changed, tested on its own, and
+:func:`make_safe_command` chains them in one documented order. Teaching (forwarding the
+mapper) and reproduction both go through it, so there is one definition of "safe".
+
+Times are seconds (float) on the message clock; positions are radians, one entry per joint.
+Guarantees of :func:`make_safe_command` (property-tested): the output is finite, inside the
+position limits, within ``max_speed * dt`` of the last sent command and never NaN; when it
+cannot find a safe output it holds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+
+from protocol.baxter import JOINT_SUFFIXES, LOWER, MAX_SPEED, UPPER
+
+N_JOINTS = 7
+
+
+def _frozen(a: np.ndarray | None) -> np.ndarray | None:
+    """A read-only float copy, so immutable records really are immutable."""
+    if a is None:
+        return None
+    out = np.array(a, dtype=float, copy=True)
+    out.flags.writeable = False
+    return out
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    """What the executor may send. Defaults are Baxter's own limits (protocol.baxter)."""
+
+    # Position limits (rad); may be narrower than Baxter's, never wider.
+    lower: np.ndarray = field(default_factory=lambda: LOWER.copy())
+    upper: np.ndarray = field(default_factory=lambda: UPPER.copy())
+    # Per-joint speed limit (rad/s): Baxter's 2 rad/s (shoulder, elbow) and 4 rad/s (wrist).
+    max_speed: np.ndarray = field(default_factory=lambda: MAX_SPEED.copy())
+    # Multiplies max_speed: 0.5 runs the robot at half its rated speed (0 < scale <= 1).
+    speed_scale: float = 1.0
+    # Largest distance (rad) a command may be from the measured position: catches a target
+    # that jumps while the arm lags or was pushed away.
+    max_step: float = 0.25
+    # A target older than this (s) is stale: the sender stopped, so hold.
+    deadman_timeout: float = 0.2
+    # dt (s) assumed for the rate limit when nothing was sent yet (first command after start).
+    nominal_dt: float = 0.01
+    # Joint names used in reasons, in joint order.
+    joint_names: tuple[str, ...] = JOINT_SUFFIXES
+
+    def __post_init__(self) -> None:
+        for name in ("lower", "upper", "max_speed"):
+            a = np.asarray(getattr(self, name), dtype=float)
+            if a.shape != (N_JOINTS,) or not np.isfinite(a).all():
+                raise ValueError(f"SafetyLimits.{name} must be 7 finite numbers")
+            object.__setattr__(self, name, _frozen(a))
+        if (self.lower < LOWER - 1e-12).any() or (self.upper > UPPER + 1e-12).any():
+            raise ValueError("SafetyLimits: position limits may not exceed Baxter's")
+        if not (self.lower < self.upper).all():
+            raise ValueError("SafetyLimits: lower must be < upper for every joint")
+        if not (self.max_speed > 0).all() or (self.max_speed > MAX_SPEED + 1e-12).any():
+            raise ValueError("SafetyLimits.max_speed must be in (0, Baxter's speed limit]")
+        if not 0 < self.speed_scale <= 1:
+            raise ValueError("SafetyLimits.speed_scale must be in (0, 1]")
+        for name in ("max_step", "deadman_timeout", "nominal_dt"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"SafetyLimits.{name} must be a finite number > 0")
+        if len(self.joint_names) != N_JOINTS:
+            raise ValueError("SafetyLimits.joint_names must name 7 joints")
+
+    @property
+    def speed(self) -> np.ndarray:
+        """The effective per-joint speed limit (rad/s): max_speed * speed_scale."""
+        return self.max_speed * self.speed_scale
+
+    @classmethod
+    def for_arm(cls, arm: str, **kwargs) -> SafetyLimits:
+        """Limits whose reasons name the joints ``{arm}_s0 … {arm}_w2``."""
+        return cls(joint_names=tuple(f"{arm}_{s}" for s in JOINT_SUFFIXES), **kwargs)
+
+
+@dataclass(frozen=True)
+class SafetyState:
+    """What the safety layer remembers between commands (immutable; update with ``with_*``)."""
+
+    last_sent: np.ndarray | None = None  # (7,) last command actually sent
+    last_sent_stamp: float | None = None  # s, when it was sent
+    measured: np.ndarray | None = None  # (7,) latest measured joint positions
+    last_target_stamp: float | None = None  # s, stamp of the newest target received
+
+    def __post_init__(self) -> None:
+        for name in ("last_sent", "measured"):
+            a = getattr(self, name)
+            if a is not None:
+                a = np.asarray(a, dtype=float)
+                if a.shape != (N_JOINTS,):
+                    raise ValueError(f"SafetyState.{name} must have shape (7,)")
+                object.__setattr__(self, name, _frozen(a))
+
+    def with_measured(self, q: np.ndarray) -> SafetyState:
+        """State after a joint-state message."""
+        return replace(self, measured=q)
+
+    def with_target_stamp(self, stamp: float) -> SafetyState:
+        """State after a new target arrived (feeds the deadman)."""
+        return replace(self, last_target_stamp=stamp)
+
+    def with_sent(self, command: SafeCommand, now: float) -> SafetyState:
+        """State after ``command`` went out at ``now`` (nothing changes if it sent nothing)."""
+        if command.positions_sent is None:
+            return self
+        return replace(self, last_sent=command.positions_sent, last_sent_stamp=now)
+
+
+@dataclass(frozen=True)
+class SafeCommand:
+    """What the safety layer decided: send ``positions_sent`` (None: send nothing at all)."""
+
+    positions_sent: np.ndarray | None  # (7,), finite and within limits, or None
+    clamped: np.ndarray  # (7,) bool: this joint differs from the requested target
+    reasons: list[str]  # why anything was changed or held; empty when passed unchanged
+    held: bool  # True: the target was not followed, the hold position was sent
+
+
+_DEFAULT_LIMITS = SafetyLimits()
+
+
+# --------------------------------------------------------------------------- guards
+
+
+def refuse_non_finite(q: np.ndarray, names: tuple[str, ...] = JOINT_SUFFIXES) -> str | None:
+    """A refusal naming the non-finite (NaN/inf) joints of ``q``, or None if all are finite."""
+    q = np.asarray(q, dtype=float)
+    bad = ~np.isfinite(q)
+    if not bad.any():
+        return None
+    joints = ", ".join(f"{names[i]}={q[i]}" for i in np.flatnonzero(bad))
+    return f"refused: non-finite target ({joints})"
+
+
+def clamp_to_limits(q: np.ndarray, lower: np.ndarray = LOWER,
+                    upper: np.ndarray = UPPER) -> tuple[np.ndarray, np.ndarray]:
+    """``q`` clipped into [lower, upper] and the mask of joints that were clipped."""
+    q = np.asarray(q, dtype=float)
+    out = np.clip(q, lower, upper)
+    return out, out != q
+
+
+def limit_velocity(q_target: np.ndarray, q_prev_sent: np.ndarray, dt: float,
+                   max_speed: np.ndarray = MAX_SPEED) -> tuple[np.ndarray, np.ndarray]:
+    """``q_target`` moved no further than ``max_speed * dt`` from the last sent command, and
+    the mask of joints that were slowed. dt <= 0 (or not finite) allows no motion at all."""
+    q_target = np.asarray(q_target, dtype=float)
+    q_prev = np.asarray(q_prev_sent, dtype=float)
+    dt = dt if math.isfinite(dt) and dt > 0 else 0.0
+    reach = np.asarray(max_speed, dtype=float) * dt
+    out = np.clip(q_target, q_prev - reach, q_prev + reach)
+    return out, out != q_target
+
+
+def limit_step(q_target: np.ndarray, q_current: np.ndarray,
+               max_step: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``q_target`` moved no further than ``max_step`` from the measured ``q_current``, and
+    the mask of joints that were limited."""
+    q_target = np.asarray(q_target, dtype=float)
+    q_cur = np.asarray(q_current, dtype=float)
+    out = np.clip(q_target, q_cur - max_step, q_cur + max_step)
+    return out, out != q_target
+
+
+def deadman(last_target_stamp: float | None, now: float,
+            timeout: float = 0.2) -> Literal["hold", "pass"]:
+    """"hold" when no target arrived within ``timeout`` s (or never, or from the future by more
+    than the timeout: a clock that jumped is not trusted either), else "pass"."""
+    if last_target_stamp is None or not (math.isfinite(last_target_stamp)
+                                         and math.isfinite(now)):
+        return "hold"
+    age = now - last_target_stamp
+    return "pass" if -timeout <= age <= timeout else "hold"
+
+
+# --------------------------------------------------------------------------- combined
+
+
+def _finite_or_none(q: np.ndarray | None) -> np.ndarray | None:
+    return q if q is not None and np.isfinite(q).all() else None
+
+
+def _hold(state: SafetyState, limits: SafetyLimits, reasons: list[str]) -> SafeCommand:
+    """Send the last sent position, else the (clamped) measured one, else nothing."""
+    ref = _finite_or_none(state.last_sent)
+    if ref is None:
+        ref = _finite_or_none(state.measured)
+    if ref is None:
+        reasons = [*reasons, "nothing to hold: no command sent and no valid joint state yet"]
+        return SafeCommand(None, np.ones(N_JOINTS, bool), reasons, True)
+    # Clamped as well: a measured position past a limit (or limits narrowed since the last
+    # command) must not make the hold itself an out-of-limits command.
+    return SafeCommand(_frozen(np.clip(ref, limits.lower, limits.upper)),
+                       np.ones(N_JOINTS, bool), reasons, True)
+
+
+def _names(mask: np.ndarray, names: tuple[str, ...]) -> str:
+    return ", ".join(names[i] for i in np.flatnonzero(mask))
+
+
+def make_safe_command(target: np.ndarray | None, state: SafetyState, now: float,
+                      limits: SafetyLimits | None = None) -> SafeCommand:
+    """The command to send for ``target`` at time ``now``.
+
+    Order (each stage sees the previous stage's output):
+
+    1. deadman: no target, or the newest target older than ``deadman_timeout`` -> hold;
+    2. shape and finiteness: a target that is not 7 finite numbers -> hold, naming the joints;
+    3. position limits: clamp into [lower, upper];
+    4. step limit: at most ``max_step`` from the measured position (skipped without one);
+    5. velocity limit: at most ``speed * dt`` from the last sent command, dt since it was sent,
+       capped at ``deadman_timeout`` (after a pause motion restarts gently); with nothing sent
+       yet the measured position and ``nominal_dt`` are used;
+    6. position limits again: a reference outside the limits (measured past a limit) may not
+       drag the command out; clipping towards the limits only shortens the move;
+    7. a final finiteness check (cannot fail after 2-6; kept as the last line of defence).
+
+    Hold = send the last sent command, else the measured position (either clamped into the
+    limits), else nothing
+    (``positions_sent`` None). Velocity limiting wins over the step limit when the two
+    disagree (arm lagging by more than ``max_step``): sent commands never jump.
+    """
+    lim = limits or _DEFAULT_LIMITS
+    names = lim.joint_names
+    # 1. deadman
+    if target is None:
+        return _hold(state, lim, ["hold: no target"])
+    if deadman(state.last_target_stamp, now, lim.deadman_timeout) == "hold":
+        if state.last_target_stamp is None:
+            why = "hold: deadman (no target stamp)"
+        else:
+            why = (f"hold: deadman (target {now - state.last_target_stamp:.3f} s old "
+                   f"> {lim.deadman_timeout:.3f} s)")
+        return _hold(state, lim, [why])
+    # 2. shape, finiteness
+    q = np.asarray(target, dtype=float)
+    if q.shape != (N_JOINTS,):
+        return _hold(state, lim, [f"refused: target shape {q.shape}, expected (7,)"])
+    if (refusal := refuse_non_finite(q, names)) is not None:
+        return _hold(state, lim, [refusal])
+    reasons: list[str] = []
+    # 3. position limits
+    out, m_pos = clamp_to_limits(q, lim.lower, lim.upper)
+    if m_pos.any():
+        reasons.append(f"clamped to position limits: {_names(m_pos, names)}")
+    # 4. step limit against the measured position
+    meas = _finite_or_none(state.measured)
+    if meas is not None:
+        out, m_step = limit_step(out, meas, lim.max_step)
+        if m_step.any():
+            reasons.append(f"step limited to {lim.max_step:.3f} rad from measured: "
+                           f"{_names(m_step, names)}")
+    # 5. velocity limit against the last sent command
+    prev = _finite_or_none(state.last_sent)
+    if prev is not None and state.last_sent_stamp is not None:
+        dt = min(now - state.last_sent_stamp, lim.deadman_timeout)
+    elif meas is not None:
+        prev, dt = np.clip(meas, lim.lower, lim.upper), lim.nominal_dt
+    else:
+        prev = None
+        dt = 0.0
+    if prev is not None:
+        out, m_vel = limit_velocity(out, prev, dt, lim.speed)
+        if m_vel.any():
+            reasons.append(f"velocity limited (dt {dt:.4f} s): {_names(m_vel, names)}")
+    else:
+        # Nothing sent and nothing measured: no reference to rate-limit against, so a jump
+        # of unknown size would go out. Refuse instead.
+        return _hold(state, lim, ["hold: no joint state yet, cannot rate-limit"])
+    # 6. position limits again
+    out, m_pos2 = clamp_to_limits(out, lim.lower, lim.upper)
+    if (m_pos2 & ~m_pos).any():
+        reasons.append(f"clamped to position limits: {_names(m_pos2 & ~m_pos, names)}")
+    # 7. last line of defence
+    if not np.isfinite(out).all():
+        return _hold(state, lim, ["hold: internal error, non-finite output"])
+    return SafeCommand(_frozen(out), out != q, reasons, False)
+
+
+__all__ = [
+    "SafeCommand", "SafetyLimits", "SafetyState", "clamp_to_limits", "deadman",
+    "limit_step", "limit_velocity", "make_safe_command", "refuse_non_finite",
+]

@@ -1,0 +1,148 @@
+"""MCAP files of lfd messages: one JSON channel per key, each with its message's JSON schema.
+
+Camera frames are written under the schema name ``foxglove.RawImage`` (our CameraFrame
+already uses its field names; we add ``timestamp`` and ``frame_id``) so Foxglove shows
+them as images. Each channel's metadata names the lfd message type, so replay decodes
+every message back into exactly what was recorded.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+from mcap.reader import NonSeekingReader
+from mcap.writer import CompressionType, Writer
+
+from protocol import codec
+from protocol.messages import CameraFrame, Message
+
+log = logging.getLogger("lfd.recorder")
+
+FLUSH_PERIOD_S = 1.0  # close a chunk at least this often: a SIGKILL loses at most this much
+PROFILE = "lfd"
+
+
+def _foxglove_image_schema() -> dict:
+    schema = codec.json_schema(CameraFrame)
+    definition = schema["$defs"]["CameraFrame"]
+    definition["properties"]["timestamp"] = {
+        "type": "object",
+        "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+    }
+    definition["properties"]["frame_id"] = {"type": "string"}
+    schema["title"] = "foxglove.RawImage"
+    return schema
+
+
+class McapRecorder:
+    """Writes messages to one MCAP file; thread-safe; flushes a chunk every second."""
+
+    def __init__(self, path: str | Path, *, flush_period_s: float = FLUSH_PERIOD_S) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._writer = Writer(self._file, compression=CompressionType.NONE)
+        self._writer.start(profile=PROFILE, library="lfd-assembly")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self._flush_period = flush_period_s
+        self._last_flush = time.monotonic()
+        self.count = 0
+        self._closed = False
+
+    def _channel(self, key: str, msg: Message) -> int:
+        cid = self._channels.get(key)
+        if cid is not None:
+            return cid
+        type_name = type(msg).__name__
+        is_image = isinstance(msg, CameraFrame)
+        schema_name = "foxglove.RawImage" if is_image else f"lfd.{type_name}"
+        sid = self._schemas.get(schema_name)
+        if sid is None:
+            schema = _foxglove_image_schema() if is_image else codec.json_schema(type(msg))
+            sid = self._writer.register_schema(schema_name, "jsonschema",
+                                               json.dumps(schema).encode())
+            self._schemas[schema_name] = sid
+        cid = self._writer.register_channel(key, "json", sid, metadata={"lfd_type": type_name})
+        self._channels[key] = cid
+        return cid
+
+    def write(self, key: str, msg: Message, log_time_ns: int | None = None) -> None:
+        """Append one message; ``log_time_ns`` defaults to now (the receive time)."""
+        obj = codec.to_json_obj(msg)
+        if isinstance(msg, CameraFrame):
+            stamp = msg.header.stamp_ns
+            obj["timestamp"] = {"sec": stamp // 1_000_000_000, "nsec": stamp % 1_000_000_000}
+            obj["frame_id"] = msg.camera
+        data = json.dumps(obj, separators=(",", ":")).encode()
+        log_time = log_time_ns if log_time_ns is not None else time.time_ns()
+        with self._lock:
+            if self._closed:
+                return
+            cid = self._channel(key, msg)
+            self._writer.add_message(cid, log_time=log_time, data=data,
+                                     publish_time=msg.header.stamp_ns or log_time,
+                                     sequence=msg.header.seq)
+            self.count += 1
+            if time.monotonic() - self._last_flush >= self._flush_period:
+                self._flush_locked()
+
+    def _flush_locked(self) -> None:
+        self._writer.flush()
+        self._last_flush = time.monotonic()
+
+    def flush(self) -> None:
+        with self._lock:
+            if not self._closed:
+                self._flush_locked()
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._writer.finish()
+            self._file.close()
+
+
+@dataclass(frozen=True)
+class Recorded:
+    """One message read back from a recording."""
+
+    key: str
+    log_time_ns: int
+    message: Message
+
+
+def read_recording(path: str | Path, *, keys: set[str] | None = None) -> Iterator[Recorded]:
+    """Every message in file order. A file cut short (a recorder killed mid-write) is read
+    up to its last complete chunk; the truncation is logged, not raised."""
+    with open(path, "rb") as f:
+        reader = NonSeekingReader(f)
+        it = reader.iter_messages(log_time_order=False)
+        while True:
+            try:
+                schema, channel, record = next(it)
+            except StopIteration:
+                return
+            except Exception as err:  # mcap raises several types on a cut-off tail
+                log.info("%s ends early (%s): read what was complete", path, err)
+                return
+            if keys is not None and channel.topic not in keys:
+                continue
+            type_name = channel.metadata.get("lfd_type", "")
+            try:
+                cls = codec.message_type(type_name)
+                msg = codec.from_json(record.data, cls, channel.topic)
+            except (ValueError, codec.DecodeError) as err:
+                log.warning("skipping a message on %s: %s", channel.topic, err)
+                continue
+            yield Recorded(channel.topic, record.log_time, msg)

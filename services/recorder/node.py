@@ -1,0 +1,103 @@
+"""Recorder (every message on chosen keys into an MCAP file) and replay (back onto the bus)."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from dataclasses import dataclass
+
+from protocol import codec
+from services.recorder.mcap_io import McapRecorder, read_recording
+from services.runtime import Node, NodeConfig, Publisher
+
+
+@dataclass
+class RecorderConfig(NodeConfig):
+    output: str = "session.mcap"  # the MCAP file to write
+    keys: str = ""  # key expression to record; empty = lfd/{robot}/**
+    duration_s: float = 0.0  # stop after this long; 0 = until stopped
+    flush_period_s: float = 1.0  # chunk flush period: what a SIGKILL can lose at most
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.duration_s < 0 or self.flush_period_s <= 0:
+            raise ValueError("duration_s must be >= 0 and flush_period_s > 0")
+
+
+class RecorderNode(Node):
+    """Subscribes to ``lfd/**`` (or the given expression) and writes every message."""
+
+    kind = "recorder"
+    Config = RecorderConfig
+    inputs = ("*",)
+    config: RecorderConfig
+
+    async def setup(self) -> None:
+        self.recorder = McapRecorder(self.config.output, flush_period_s=self.config.flush_period_s)
+        self.subscribe_raw(self.config.keys or self.keys.everything, self._on_payload)
+
+    def _on_payload(self, key: str, payload: bytes) -> None:
+        msg_type = self.keys.type_of(key)
+        if msg_type is None:
+            return
+        self.recorder.write(key, codec.decode(payload, msg_type, key))
+
+    async def main(self) -> None:
+        started = time.monotonic()
+        while not self.config.duration_s or time.monotonic() - started < self.config.duration_s:
+            await asyncio.sleep(min(self.config.flush_period_s, 0.2))
+            self.recorder.flush()
+
+    async def teardown(self) -> None:
+        self.recorder.close()
+        self.log.info("recorded %d messages to %s", self.recorder.count, self.config.output)
+
+
+@dataclass
+class ReplayConfig(NodeConfig):
+    input: str = ""  # the MCAP file to play
+    speed: float = 1.0  # 1 = original timing, 2 = twice as fast
+    fast: bool = False  # ignore timing: as fast as possible
+    keys: list[str] | None = None  # only these keys; None = all
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.input:
+            raise ValueError("input: an MCAP file is needed")
+        if self.speed <= 0:
+            raise ValueError("speed must be positive")
+
+
+class ReplayNode(Node):
+    """Republishes a recording with its original relative timing (or faster), headers intact."""
+
+    kind = "replay"
+    Config = ReplayConfig
+    outputs = ("*",)
+    config: ReplayConfig
+
+    async def main(self) -> int:
+        publishers: dict[str, Publisher] = {}
+        await asyncio.sleep(0.5)  # let subscribers' routes reach us before the first put
+        wall0 = time.monotonic()
+        log0: int | None = None
+        count = 0
+        keys = set(self.config.keys) if self.config.keys else None
+        for rec in read_recording(self.config.input, keys=keys):
+            if log0 is None:
+                log0 = rec.log_time_ns
+            if not self.config.fast:
+                due = wall0 + (rec.log_time_ns - log0) / 1e9 / self.config.speed
+                delay = due - time.monotonic()
+                if delay > 0:
+                    await asyncio.sleep(delay)
+            pub = publishers.get(rec.key)
+            if pub is None:
+                pub = publishers[rec.key] = self.publisher(rec.key)
+            pub.put(rec.message, restamp=False)
+            count += 1
+            if count % 256 == 0:
+                await asyncio.sleep(0)  # keep health and signals alive on long fast replays
+        await asyncio.sleep(0.2)  # let the last samples leave
+        self.log.info("replayed %d messages from %s", count, self.config.input)
+        return 0

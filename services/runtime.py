@@ -1,0 +1,492 @@
+"""The node runtime: a Zenoh session, typed async pub/sub/query, liveliness, health, shutdown.
+
+Zenoh calls back on its own threads. Those callbacks only decode (so the asyncio
+loop never sees a bad payload) and hand the message to the loop with
+``loop.call_soon_threadsafe``: that is the one bridge between the two worlds.
+Sensor keys land in latest-value buffers (a stale frame is worth nothing),
+command and event keys in FIFO queues (none may be lost).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import json
+import logging
+import os
+import resource
+import signal
+import socket
+import threading
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Literal
+
+import zenoh
+
+from protocol import codec
+from protocol.keys import DEFAULT_ROBOT, Keys
+from protocol.messages import Header, Health, Message
+
+log = logging.getLogger("lfd")
+
+DEFAULT_PORT = 7447  # the embedded default: the first node listens here, the others connect
+
+
+@dataclass
+class BusConfig:
+    """How a node joins the Zenoh network."""
+
+    mode: str = "peer"  # peer | client | router
+    listen: list[str] = field(default_factory=list)  # endpoints to listen on; empty = embedded default
+    connect: list[str] = field(default_factory=list)  # endpoints to connect to (routers, peers)
+    multicast: bool = False  # multicast scouting: only for LANs, off by default
+    robot: str = DEFAULT_ROBOT  # the robot name in every key: lfd/{robot}/...
+    port: int = DEFAULT_PORT  # embedded default port on 127.0.0.1
+    user: str = ""  # user/password authentication towards a router with access control
+    password: str = ""
+    zenoh_config: str = ""  # a Zenoh JSON5 config file, applied before the fields above
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("peer", "client", "router"):
+            raise ValueError(f"mode must be peer, client or router, got {self.mode!r}")
+        if not 0 < self.port < 65536:
+            raise ValueError(f"port {self.port} out of range")
+        if self.mode == "client" and not self.connect:
+            raise ValueError("client mode needs at least one connect endpoint")
+        if bool(self.user) != bool(self.password):
+            raise ValueError("user and password go together")
+        Keys(self.robot)  # validates the robot name
+
+
+def zenoh_config(bus: BusConfig, listen: list[str] | None = None,
+                 connect: list[str] | None = None) -> zenoh.Config:
+    """A zenoh.Config from a BusConfig (explicit endpoints, scouting off unless asked)."""
+    conf = zenoh.Config.from_file(bus.zenoh_config) if bus.zenoh_config else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(bus.mode))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(bus.multicast))
+    if listen is not None:
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+    if connect is not None:
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if bus.user:
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(bus.user))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(bus.password))
+    return conf
+
+
+def anchor_is_up(port: int, host: str = "127.0.0.1") -> bool:
+    """Whether something listens on the embedded-default port."""
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex((host, port)) == 0
+
+
+def open_session(bus: BusConfig, *, take_anchor: bool = True) -> zenoh.Session:
+    """Open a session. With no endpoints configured (the embedded default), listen on
+    tcp/127.0.0.1:PORT if it is free, otherwise connect to whoever holds it.
+
+    Short-lived tools pass ``take_anchor=False``: they only connect (Zenoh keeps retrying
+    until a node comes up), since a tool that held the port and then exited would leave
+    the nodes without their meeting point.
+    """
+    if bus.listen or bus.connect or bus.mode != "peer":
+        return zenoh.open(zenoh_config(bus, bus.listen or None, bus.connect))
+    anchor = f"tcp/127.0.0.1:{bus.port}"
+    if take_anchor:
+        try:
+            return zenoh.open(zenoh_config(bus, [anchor], []))
+        except zenoh.ZError as err:
+            if "in use" not in str(err):
+                raise
+    return zenoh.open(zenoh_config(bus, ["tcp/127.0.0.1:0"], [anchor]))
+
+
+# --------------------------------------------------------------------------- inboxes
+
+Delivery = Literal["latest", "fifo"]
+
+
+class LatestInbox:
+    """Keeps only the newest message per key; ``get`` waits for one not yet taken."""
+
+    def __init__(self) -> None:
+        self._items: dict[str, Message] = {}
+        self._event = asyncio.Event()
+        self.overwritten = 0
+
+    def put(self, key: str, msg: Message) -> None:
+        if key in self._items:
+            self.overwritten += 1
+        self._items[key] = msg
+        self._event.set()
+
+    async def get(self) -> tuple[str, Message]:
+        while not self._items:
+            self._event.clear()
+            await self._event.wait()
+        key = next(iter(self._items))
+        return key, self._items.pop(key)
+
+
+class FifoInbox:
+    """Every message in arrival order. Bounded; overflow is counted, never silent."""
+
+    def __init__(self, maxsize: int = 10_000) -> None:
+        self._queue: asyncio.Queue[tuple[str, Message]] = asyncio.Queue(maxsize)
+        self.dropped = 0
+
+    def put(self, key: str, msg: Message) -> None:
+        try:
+            self._queue.put_nowait((key, msg))
+        except asyncio.QueueFull:
+            self.dropped += 1
+            log.error("FIFO inbox full on %s: dropped a message (%d so far)", key, self.dropped)
+
+    async def get(self) -> tuple[str, Message]:
+        return await self._queue.get()
+
+
+Inbox = LatestInbox | FifoInbox
+
+
+def delivery_for(keys: Keys, key_expr: str) -> Delivery:
+    """Latest-value for sensor and status keys, FIFO for everything else (and for
+    wildcards spanning several kinds, where losing nothing is the safe choice)."""
+    try:
+        spec, _ = keys.parse(key_expr.replace("**", "x").replace("*", "x"))
+    except LookupError:
+        return "fifo"
+    return "latest" if spec.kind in ("sensor", "status") else "fifo"
+
+
+# --------------------------------------------------------------------------- counters
+
+class Counters:
+    """Per-key message counts and decode errors, shared by Zenoh threads and the loop."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.msgs_in: dict[str, int] = {}
+        self.msgs_out: dict[str, int] = {}
+        self.decode_errors: dict[str, int] = {}
+        self.last_error = ""
+        self._logged_keys: set[str] = set()
+
+    def incoming(self, key: str) -> None:
+        with self._lock:
+            self.msgs_in[key] = self.msgs_in.get(key, 0) + 1
+
+    def outgoing(self, key: str) -> None:
+        with self._lock:
+            self.msgs_out[key] = self.msgs_out.get(key, 0) + 1
+
+    def bad_payload(self, key: str, reason: str) -> None:
+        """Count a rejected payload; log the first one per key (a flood must not flood logs)."""
+        with self._lock:
+            self.decode_errors[key] = self.decode_errors.get(key, 0) + 1
+            self.last_error = reason
+            first = key not in self._logged_keys
+            self._logged_keys.add(key)
+        if first:
+            log.warning("dropped bad payload (further ones on this key are only counted): %s",
+                        reason)
+
+    def snapshot(self) -> tuple[dict[str, int], dict[str, int], dict[str, int], str]:
+        with self._lock:
+            return (dict(self.msgs_in), dict(self.msgs_out), dict(self.decode_errors),
+                    self.last_error)
+
+
+# --------------------------------------------------------------------------- publishers
+
+class Publisher:
+    """A typed publisher: stamps the header (seq, source, time) and counts what it sends."""
+
+    def __init__(self, node: Node, key: str, msg_type: type[Message] | None,
+                 express: bool = False) -> None:
+        self.key = key
+        self.type = msg_type
+        self._node = node
+        self._seq = 0
+        self._pub = node.session.declare_publisher(
+            key, express=express,
+            congestion_control=zenoh.CongestionControl.BLOCK if node.keys.parse(key)[0].kind
+            in ("command", "event") else zenoh.CongestionControl.DROP,
+        )
+
+    def put(self, msg: Message, *, restamp: bool = True) -> None:
+        """Publish; ``restamp=False`` keeps the header as it is (replay)."""
+        if self.type is not None and not isinstance(msg, self.type):
+            raise TypeError(f"{self.key} carries {self.type.__name__}, not {type(msg).__name__}")
+        if restamp:
+            self._seq += 1
+            h = msg.header
+            msg.header = Header(stamp_ns=h.stamp_ns or self._node.now_ns(),
+                                frame_id=h.frame_id, seq=self._seq, source=self._node.name)
+        self._pub.put(codec.encode(msg))
+        self._node.counters.outgoing(self.key)
+
+    def undeclare(self) -> None:
+        with contextlib.suppress(Exception):
+            self._pub.undeclare()
+
+
+# --------------------------------------------------------------------------- the node
+
+@dataclass
+class NodeConfig:
+    """Fields every node has; a node's own config dataclass extends this."""
+
+    name: str = ""  # instance name (defaults to the node kind); used in alive/ and health/ keys
+    health_period_s: float = 1.0  # how often health/{name} is published
+
+    def __post_init__(self) -> None:
+        if self.health_period_s <= 0:
+            raise ValueError("health_period_s must be positive")
+
+
+@dataclass(frozen=True)
+class Port:
+    """A key a node reads or writes, by its template name in protocol.keys."""
+
+    spec: str
+    params: tuple[tuple[str, str], ...] = ()
+
+
+Handler = Callable[[str, Any], Awaitable[None] | None]
+
+
+class Node:
+    """Base class: subclasses set ``kind``, ``inputs``, ``outputs``, ``Config`` and implement
+    ``setup`` (declare subscriptions) and optionally ``main`` (a long-running coroutine)."""
+
+    kind: ClassVar[str] = "node"
+    Config: ClassVar[type[NodeConfig]] = NodeConfig
+    inputs: ClassVar[tuple[str, ...]] = ()  # key template names this node listens to
+    outputs: ClassVar[tuple[str, ...]] = ()  # key template names this node publishes
+
+    def __init__(self, config: NodeConfig | None = None, bus: BusConfig | None = None) -> None:
+        self.config = config if config is not None else self.Config()
+        self.bus = bus if bus is not None else BusConfig()
+        self.name = self.config.name or self.kind
+        self.keys = Keys(self.bus.robot)
+        self.counters = Counters()
+        self.log = logging.getLogger(f"lfd.{self.name}")
+        self.session: zenoh.Session = None  # type: ignore[assignment]
+        self.loop: asyncio.AbstractEventLoop = None  # type: ignore[assignment]
+        self._declared: list[Any] = []
+        self._publishers: list[Publisher] = []
+        self._tasks: list[asyncio.Task[Any]] = []
+        self._stop: asyncio.Event | None = None
+        self._started = time.monotonic()
+        self._state = "starting"
+
+    # ------------------------------------------------------------------ time
+    def now_ns(self) -> int:
+        """Wall-clock time; nodes driven by sim messages stamp outputs with input stamps."""
+        return time.time_ns()
+
+    # ------------------------------------------------------------------ declaring
+    def publisher(self, key: str, *, express: bool = False) -> Publisher:
+        pub = Publisher(self, key, self.keys.type_of(key), express=express)
+        self._publishers.append(pub)
+        return pub
+
+    def subscribe(self, key_expr: str, handler: Handler | None = None,
+                  delivery: Delivery | None = None, maxsize: int = 10_000) -> Inbox:
+        """Subscribe to a key (wildcards allowed). Decoded messages go to an inbox; with a
+        handler, a task owned by the node calls ``handler(key, msg)`` for each one."""
+        if delivery is None:
+            delivery = delivery_for(self.keys, key_expr)
+        inbox: Inbox = LatestInbox() if delivery == "latest" else FifoInbox(maxsize)
+        loop = self.loop
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            # Runs on a Zenoh thread: decode here, hand over to the loop.
+            key = str(sample.key_expr)
+            self.counters.incoming(key)
+            try:
+                msg_type = self.keys.type_of(key)
+                if msg_type is None:
+                    raise codec.DecodeError(key, "?", "", "key carries no message type")
+                msg = codec.decode(sample.payload.to_bytes(), msg_type, key)
+            except (codec.DecodeError, LookupError) as err:
+                self.counters.bad_payload(key, str(err))
+                return
+            with contextlib.suppress(RuntimeError):  # loop closed during shutdown
+                loop.call_soon_threadsafe(inbox.put, key, msg)
+
+        self._declared.append(self.session.declare_subscriber(key_expr, on_sample))
+        if handler is not None:
+            self.spawn(self._dispatch(inbox, handler), name=f"dispatch {key_expr}")
+        return inbox
+
+    def subscribe_raw(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:
+        """Raw payloads, called on a Zenoh thread (for tools such as the recorder)."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            self.counters.incoming(key)
+            try:
+                callback(key, sample.payload.to_bytes())
+            except Exception as err:
+                self.counters.bad_payload(key, f"{key}: {err}")
+
+        self._declared.append(self.session.declare_subscriber(key_expr, on_sample))
+
+    async def _dispatch(self, inbox: Inbox, handler: Handler) -> None:
+        while True:
+            key, msg = await inbox.get()
+            try:
+                result = handler(key, msg)
+                if asyncio.iscoroutine(result):
+                    await result
+            except asyncio.CancelledError:
+                raise
+            except Exception as err:  # a handler bug must not kill the node; say it loudly
+                self.counters.last_error = f"handler for {key}: {err!r}"
+                self.log.exception("handler for %s failed", key)
+
+    def queryable(self, key_expr: str,
+                  handler: Callable[[str, str], list[tuple[str, Message]]]) -> None:
+        """Serve ``get`` requests: ``handler(key_expr, parameters)`` returns (key, message)
+        pairs. It runs on a Zenoh thread, so it must only read thread-safe state."""
+
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                replies = handler(str(query.key_expr), str(query.parameters))
+                for key, msg in replies:
+                    query.reply(key, codec.encode(msg))
+                    self.counters.outgoing(key)
+            except Exception as err:
+                self.counters.last_error = f"queryable {key_expr}: {err!r}"
+                self.log.exception("queryable %s failed", key_expr)
+                with contextlib.suppress(Exception):
+                    query.reply_err(str(err))
+
+        self._declared.append(self.session.declare_queryable(key_expr, on_query))
+
+    async def query(self, key_expr: str, timeout: float = 2.0) -> list[tuple[str, Message]]:
+        """Ask queryables; returns the decoded replies (bad ones counted and dropped)."""
+
+        def blocking() -> list[tuple[str, Message]]:
+            out = []
+            for reply in self.session.get(key_expr, timeout=timeout):
+                if reply.ok is None:
+                    continue
+                key = str(reply.ok.key_expr)
+                try:
+                    msg_type = self.keys.type_of(key)
+                    if msg_type is not None:
+                        out.append((key, codec.decode(reply.ok.payload.to_bytes(), msg_type, key)))
+                except (codec.DecodeError, LookupError) as err:
+                    self.counters.bad_payload(key, str(err))
+            return out
+
+        return await asyncio.to_thread(blocking)
+
+    def spawn(self, coro: Awaitable[Any], *, name: str = "") -> asyncio.Task[Any]:
+        """Run a coroutine as a task the node owns: cancelled at shutdown, errors logged."""
+        task = asyncio.ensure_future(coro)
+        task.set_name(name or repr(coro))
+        self._tasks.append(task)
+        task.add_done_callback(self._task_done)
+        return task
+
+    def _task_done(self, task: asyncio.Task[Any]) -> None:
+        with contextlib.suppress(ValueError):
+            self._tasks.remove(task)
+        if not task.cancelled() and task.exception() is not None:
+            err = task.exception()
+            self.counters.last_error = f"task {task.get_name()}: {err!r}"
+            self.log.error("task %s failed: %r", task.get_name(), err, exc_info=err)
+
+    # ------------------------------------------------------------------ lifecycle hooks
+    async def setup(self) -> None:
+        """Declare publishers and subscriptions."""
+
+    async def main(self) -> None:
+        """The node's own long-running work; the default waits for shutdown."""
+        assert self._stop is not None
+        await self._stop.wait()
+
+    async def teardown(self) -> None:
+        """Release resources (the runtime closes the session afterwards)."""
+
+    def stop(self) -> None:
+        """Ask the node to shut down (thread-safe)."""
+        if self._stop is not None and self.loop is not None:
+            self.loop.call_soon_threadsafe(self._stop.set)
+
+    def health(self) -> Health:
+        msgs_in, msgs_out, errors, last = self.counters.snapshot()
+        return Health(node=self.name, pid=os.getpid(), host=socket.gethostname(),
+                      uptime_s=time.monotonic() - self._started, state=self._state,
+                      msgs_in=msgs_in, msgs_out=msgs_out, decode_errors=errors,
+                      last_error=last, rss_bytes=_rss_bytes())
+
+    async def _health_loop(self, pub: Publisher) -> None:
+        while True:
+            pub.put(self.health())
+            await asyncio.sleep(self.config.health_period_s)
+
+    async def run(self, *, install_signals: bool = True) -> int:
+        """Open the session, declare everything, run until stopped; returns an exit code."""
+        self.loop = asyncio.get_running_loop()
+        self._stop = asyncio.Event()
+        if install_signals and threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self.loop.add_signal_handler(sig, self._stop.set)
+        self.session = await asyncio.to_thread(open_session, self.bus)
+        code = 0
+        try:
+            self._declared.append(self.session.liveliness().declare_token(self.keys.alive(self.name)))
+            health_pub = self.publisher(self.keys.health(self.name))
+            await self.setup()
+            self._state = "running"
+            self.spawn(self._health_loop(health_pub), name="health")
+            main = asyncio.ensure_future(self.main())
+            stop = asyncio.ensure_future(self._stop.wait())
+            done, _ = await asyncio.wait({main, stop}, return_when=asyncio.FIRST_COMPLETED)
+            if main in done and main.exception() is not None:
+                self.log.error("main failed: %r", main.exception(), exc_info=main.exception())
+                code = 1
+            elif main in done:
+                code = main.result() or 0
+            for fut in (main, stop):
+                fut.cancel()
+        finally:
+            self._state = "stopping"
+            await self._shutdown()
+        return code
+
+    async def _shutdown(self) -> None:
+        tasks = list(self._tasks)
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        with contextlib.suppress(Exception):
+            await self.teardown()
+        for pub in self._publishers:
+            pub.undeclare()
+        for entity in reversed(self._declared):
+            with contextlib.suppress(Exception):
+                entity.undeclare()
+        await asyncio.to_thread(self.session.close)
+
+
+def _rss_bytes() -> int:
+    """Resident memory now (Linux /proc), falling back to the peak."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except OSError:
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def config_fields(cfg: Any) -> dict[str, Any]:
+    """A config dataclass as a dict (for logs and lineage)."""
+    return dataclasses.asdict(cfg)

@@ -1,0 +1,161 @@
+"""`lfd up`: run a set of nodes on this machine, each its own process, restarted on crash.
+
+A crashed node comes back after a back-off that doubles up to a cap and resets after
+the node has run steadily; past a restart limit it is left down and reported. The
+supervisor also holds the embedded-default Zenoh listener, so nodes that come and go
+always find one another on 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from services.runtime import BusConfig, open_session
+
+log = logging.getLogger("lfd.up")
+
+
+@dataclass
+class ChildSpec:
+    """One node process to keep running."""
+
+    node: str
+    args: list[str] = field(default_factory=list)  # extra `lfd run NODE` arguments
+    name: str = ""  # instance name; defaults to the node kind
+
+    @property
+    def label(self) -> str:
+        return self.name or self.node
+
+
+@dataclass
+class RestartPolicy:
+    backoff_initial_s: float = 0.5  # first restart delay
+    backoff_max_s: float = 10.0  # cap on the doubling delay
+    steady_s: float = 30.0  # a run this long resets the back-off and the restart count
+    max_restarts: int = 20  # give up on a node after this many quick restarts
+
+    def __post_init__(self) -> None:
+        if self.backoff_initial_s <= 0 or self.backoff_max_s < self.backoff_initial_s:
+            raise ValueError("back-off delays must be positive and max >= initial")
+        if self.max_restarts < 0:
+            raise ValueError("max_restarts must be >= 0")
+
+
+class _Child:
+    def __init__(self, spec: ChildSpec, command: list[str], log_dir: Path | None) -> None:
+        self.spec = spec
+        self.command = command
+        self.log_dir = log_dir
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.started = 0.0
+        self.restarts = 0
+        self.delay = 0.0
+        self.next_start = 0.0
+        self.given_up = False
+
+    def start(self) -> None:
+        out = None
+        if self.log_dir is not None:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            out = open(self.log_dir / f"{self.spec.label}.log", "ab")  # noqa: SIM115
+        self.proc = subprocess.Popen(self.command, stdout=out, stderr=subprocess.STDOUT
+                                     if out else None, start_new_session=True)
+        if out is not None:
+            out.close()  # the child holds its own descriptor
+        self.started = time.monotonic()
+        log.info("started %s (pid %d)", self.spec.label, self.proc.pid)
+
+
+def run_command(spec: ChildSpec, common: list[str]) -> list[str]:
+    cmd = [sys.executable, "-m", "services.cli", "run", spec.node, *common, *spec.args]
+    if spec.name:
+        cmd += ["--name", spec.name]
+    return cmd
+
+
+class Supervisor:
+    """Starts children, restarts them with back-off, stops them all on SIGINT/SIGTERM."""
+
+    def __init__(self, specs: list[ChildSpec], *, common_args: list[str] | None = None,
+                 bus: BusConfig | None = None, policy: RestartPolicy | None = None,
+                 log_dir: Path | None = None, hold_anchor: bool = True) -> None:
+        self.policy = policy or RestartPolicy()
+        self.children = [_Child(s, run_command(s, common_args or []), log_dir) for s in specs]
+        self.bus = bus or BusConfig()
+        self.hold_anchor = hold_anchor
+        self._stopping = False
+
+    def _on_signal(self, *_: object) -> None:
+        self._stopping = True
+
+    def run(self, duration_s: float = 0.0) -> int:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
+        anchor = open_session(self.bus) if self.hold_anchor else None
+        t0 = time.monotonic()
+        try:
+            for child in self.children:
+                child.start()
+            while not self._stopping:
+                if duration_s and time.monotonic() - t0 > duration_s:
+                    break
+                self._poll()
+                time.sleep(0.05)
+        finally:
+            self._stop_all()
+            if anchor is not None:
+                anchor.close()
+        return 0
+
+    def _poll(self) -> None:
+        now = time.monotonic()
+        for child in self.children:
+            if child.given_up:
+                continue
+            if child.proc is None:
+                if now >= child.next_start:
+                    child.start()
+                continue
+            code = child.proc.poll()
+            if code is None:
+                continue
+            ran = now - child.started
+            if ran >= self.policy.steady_s:
+                child.restarts, child.delay = 0, 0.0
+            child.restarts += 1
+            if child.restarts > self.policy.max_restarts:
+                child.given_up = True
+                log.error("%s exited with %s; restart limit (%d) reached, leaving it down",
+                          child.spec.label, code, self.policy.max_restarts)
+                continue
+            child.delay = (self.policy.backoff_initial_s if child.delay == 0
+                           else min(child.delay * 2, self.policy.backoff_max_s))
+            child.next_start = now + child.delay
+            child.proc = None
+            log.warning("%s exited with %s after %.1f s; restart %d in %.1f s",
+                        child.spec.label, code, ran, child.restarts, child.delay)
+
+    def _stop_all(self, grace_s: float = 5.0) -> None:
+        live = [c for c in self.children if c.proc is not None and c.proc.poll() is None]
+        for child in live:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(child.proc.pid, signal.SIGTERM)  # type: ignore[union-attr]
+        deadline = time.monotonic() + grace_s
+        for child in live:
+            assert child.proc is not None
+            try:
+                child.proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop in %.0f s; killing it", child.spec.label, grace_s)
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(child.proc.pid, signal.SIGKILL)
+                child.proc.wait()

@@ -1,0 +1,772 @@
+"""The simulated Baxter: a MuJoCo core with no Zenoh and no asyncio (the bridge node wraps it).
+
+Frames: every pose this module returns or accepts is in the robot **base frame**, which is
+the URDF torso frame (x forward, y left, z up). The model places the torso at a fixed world
+pose on its pedestal; :attr:`Simulator.base_in_world` gives it. Quaternions are (w, x, y, z).
+
+Joint servo: ``set_joint_targets`` sets a goal; inside the sim the joint target moves towards
+it at no more than Baxter's speed limit (``protocol.baxter.MAX_SPEED``) with a bounded
+acceleration (:data:`MAX_ACCEL`), and a stiff PD servo tracks that target: MuJoCo
+``intvelocity`` (position) + ``velocity`` (speed feed-forward) + ``motor`` (inertial
+feed-forward) actuators, their sum clamped to Baxter's torque limits, gravity compensated
+passively like Baxter's own model. The rate limiter updates once per control chunk of
+:data:`CONTROL_CHUNK` physics steps (MuJoCo integrates the target in between), so the Python
+cost per physics step stays small.
+
+Wrist wrench: the force and torque the environment exerts on the gripper (pressing down on
+the table reads +z in the base frame), gravity-compensated and tared; see
+:meth:`Simulator.wrist_wrench`.
+
+Cameras: :meth:`Simulator.render` gives RGB and metric depth; :meth:`Simulator.camera_info`
+the intrinsics and the optical-frame pose (x right, y down, z forward) in the base frame.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must precede the mujoco import
+
+import mujoco  # noqa: E402
+
+from protocol import baxter  # noqa: E402
+from sim_bridge import cameras  # noqa: E402
+
+MODELS_DIR = Path(__file__).resolve().parent / "models"
+SCENES: dict[str, str] = {
+    "assembly": "scene_assembly.xml",
+    "teach": "scene_teach.xml",
+    "grasp": "scene_grasp.xml",
+}
+TIMESTEP = 0.001  # s; the scenes are written for a 1 kHz physics step
+CONTROL_CHUNK = 10  # physics steps per rate-limiter update (10 ms)
+# Joint target acceleration bound (rad/s^2), per joint suffix: the servo then tracks a
+# speed-limited move within a degree without saturating Baxter's torque limits.
+MAX_ACCEL = np.array([6.0, 6.0, 8.0, 8.0, 16.0, 16.0, 16.0])
+GRIPPER_OPEN = 0.04  # m, per-finger opening when fully open
+GRIPPER_CLOSED = 0.0
+# Tool centre point (between the finger pads) along the hand frame's z axis, metres.
+GRIPPER_TCP_OFFSET = 0.055
+# Joint commands closer together than this (sim time) are a stream (>= 20 Hz): the goal has
+# a velocity, and is extrapolated with it until the next command is due.
+STREAM_GAP_S = 0.05
+TARE_SETTLE_S = 0.2  # s of physics before the wrist sensors are tared in reset()
+_TOL2 = 1e-18  # squared: "arrived" when every joint is within 1e-9 rad and at rest
+
+_WARNING_NAMES = {int(w): name.removeprefix("mjWARN_").lower()
+                  for name, w in mujoco.mjtWarning.__members__.items() if name != "mjNWARNING"}
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A pose in the base frame: position (m) and unit quaternion (w, x, y, z)."""
+
+    position: np.ndarray
+    quaternion: np.ndarray
+
+    def matrix(self) -> np.ndarray:
+        """As a 4x4 homogeneous transform."""
+        t = np.eye(4)
+        t[:3, :3] = cameras.quat_to_matrix(self.quaternion)
+        t[:3, 3] = self.position
+        return t
+
+
+@dataclass(frozen=True)
+class JointStateSample:
+    """Names, positions (rad or m), velocities and efforts (N m or N) of the arm joints
+    (``right_s0 … right_w2``, ``left_s0 … left_w2``) followed by the four finger joints."""
+
+    names: tuple[str, ...]
+    positions: np.ndarray
+    velocities: np.ndarray
+    efforts: np.ndarray
+
+
+@dataclass(frozen=True)
+class Wrench:
+    """Force (N) and torque (N m) the environment exerts on the gripper, about the hand-frame
+    origin (the sensor site), expressed in ``frame`` ("hand" or "base")."""
+
+    force: np.ndarray
+    torque: np.ndarray
+    frame: str
+
+
+@dataclass(frozen=True)
+class CameraInfo:
+    """Intrinsics of one rendered image size plus the camera pose in the base frame.
+
+    The pose is that of the **optical frame**: x right, y down, z forward (OpenCV/ROS
+    convention), so :func:`sim_bridge.cameras.project` applies directly."""
+
+    name: str
+    intrinsics: cameras.Intrinsics
+    position: np.ndarray
+    quaternion: np.ndarray
+    frame: str = "base"
+    convention: str = "optical: x right, y down, z forward"
+
+    @property
+    def fx(self) -> float:
+        return self.intrinsics.fx
+
+    @property
+    def fy(self) -> float:
+        return self.intrinsics.fy
+
+    @property
+    def cx(self) -> float:
+        return self.intrinsics.cx
+
+    @property
+    def cy(self) -> float:
+        return self.intrinsics.cy
+
+
+@dataclass
+class Layout:
+    """Where ``reset`` may put the free objects: per body, base-frame ranges of x, y (m) and
+    yaw (rad); objects keep ``min_separation`` between centres. Heights are kept."""
+
+    ranges: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[float, float]]] = field(
+        default_factory=dict)
+    min_separation: float = 0.12
+
+
+def default_layout(scene_objects: Sequence[str]) -> Layout:
+    """Sensible defaults: on the table in front of the right arm, within its reach with the
+    gripper pointing down (A nearer the middle, B further right), and inside the head
+    camera's view (which starts about 0.57 m in front of the torso)."""
+    known = {
+        "block_a": ((0.58, 0.72), (-0.30, -0.10), (-0.4, 0.4)),
+        "block_b": ((0.58, 0.72), (-0.46, -0.28), (-0.4, 0.4)),
+        "brick_red": ((0.58, 0.72), (-0.40, -0.25), (-0.5, 0.5)),
+        "brick_yellow": ((0.58, 0.72), (-0.20, -0.05), (-0.5, 0.5)),
+        "brick_red_blue": ((0.58, 0.72), (0.0, 0.15), (-0.5, 0.5)),
+    }
+    return Layout({n: known[n] for n in scene_objects if n in known}, 0.12)
+
+
+class _Offscreen:
+    """One EGL context + MuJoCo render context for the whole model; every image size up to
+    the model's offscreen buffer renders into a viewport of it. RGB and depth come from the
+    same render pass."""
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        self.model = model
+        self.max_w = int(model.vis.global_.offwidth)
+        self.max_h = int(model.vis.global_.offheight)
+        self.gl = mujoco.GLContext(self.max_w, self.max_h)
+        self.gl.make_current()
+        self.ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self.ctx)
+        self.ctx.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR  # reversed Z: precise far away
+        self.scene = mujoco.MjvScene(model, maxgeom=2000)
+        self.option = mujoco.MjvOption()
+        self.camera = mujoco.MjvCamera()
+        self.camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        extent = float(model.stat.extent)
+        self.znear = float(model.vis.map.znear) * extent
+        self.zfar = float(model.vis.map.zfar) * extent
+
+    def render(self, data: mujoco.MjData, cam_id: int, width: int, height: int,
+               depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        if not (0 < width <= self.max_w and 0 < height <= self.max_h):
+            raise ValueError(f"image {width}x{height} exceeds the offscreen buffer "
+                             f"{self.max_w}x{self.max_h} (visual/global offwidth/offheight)")
+        self.gl.make_current()
+        self.camera.fixedcamid = cam_id
+        mujoco.mjv_updateScene(self.model, data, self.option, None, self.camera,
+                               mujoco.mjtCatBit.mjCAT_ALL.value, self.scene)
+        rect = mujoco.MjrRect(0, 0, width, height)
+        mujoco.mjr_render(rect, self.scene, self.ctx)
+        rgb = np.empty((height, width, 3), dtype=np.uint8)
+        zbuf = np.empty((height, width), dtype=np.float32) if depth else None
+        mujoco.mjr_readPixels(rgb, zbuf, rect, self.ctx)
+        # OpenGL rows start at the bottom; images start at the top.
+        rgb = np.ascontiguousarray(rgb[::-1])
+        if zbuf is None:
+            return rgb, None
+        return rgb, cameras.depth_from_reversed_z(zbuf[::-1], self.znear, self.zfar)
+
+    def close(self) -> None:
+        if self.ctx is not None:
+            self.gl.make_current()
+            self.ctx.free()
+            self.ctx = None
+            self.gl.free()
+
+
+def _resolve_scene(scene: str | os.PathLike[str]) -> Path:
+    if isinstance(scene, str) and scene in SCENES:
+        return MODELS_DIR / SCENES[scene]
+    path = Path(scene)
+    if not path.is_file():
+        raise FileNotFoundError(f"unknown scene {scene!r}: use one of {sorted(SCENES)} or an MJCF path")
+    return path
+
+
+class Simulator:
+    """The MuJoCo Baxter. ``scene`` is "assembly", "teach", "grasp" or a path to an MJCF file
+    that includes ``baxter.xml``. ``reset(seed)`` is called once on construction."""
+
+    def __init__(self, scene: str | os.PathLike[str] = "assembly", seed: int = 0,
+                 layout: Layout | None = None) -> None:
+        self.scene_path = _resolve_scene(scene)
+        self.model = mujoco.MjModel.from_xml_path(str(self.scene_path))
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        if abs(m.opt.timestep - TIMESTEP) > 1e-12:
+            raise ValueError(f"{self.scene_path.name}: timestep {m.opt.timestep} s, expected {TIMESTEP}")
+        self._renderer: _Offscreen | None = None
+
+        torso = m.body("torso").id
+        self._torso_id = torso
+        # The torso is welded to the world: its pose is a constant of the model.
+        mujoco.mj_kinematics(m, self.data)
+        self._p0 = self.data.xpos[torso].copy()
+        self._r0 = self.data.xmat[torso].reshape(3, 3).copy()
+        self._q0 = self.data.xquat[torso].copy()
+        self._home_key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "home")
+
+        # Arm joints: index arrays into qpos/qvel, act (target) and ctrl (rate, feed-forward).
+        self.arm_names = {arm: baxter.arm_joint_names(arm) for arm in baxter.ARMS}
+        names = [n for arm in baxter.ARMS for n in self.arm_names[arm]]
+        self._q_adr = np.array([m.jnt_qposadr[m.joint(n).id] for n in names])
+        self._v_adr = np.array([m.jnt_dofadr[m.joint(n).id] for n in names])
+        self._act_adr = np.array([m.actuator_actadr[m.actuator(n).id] for n in names])
+        self._ctrl_pos = np.array([m.actuator(n).id for n in names])
+        self._ctrl_vel = np.array([m.actuator(f"{n}_vel").id for n in names])
+        self._ctrl_ff = np.array([m.actuator(f"{n}_ff").id for n in names])
+        # The hot path writes each actuator group as one slice (baxter.xml groups them).
+        self._act_sl = _as_slice(self._act_adr)
+        self._pos_sl = _as_slice(self._ctrl_pos)
+        self._vel_sl = _as_slice(self._ctrl_vel)
+        self._ff_sl = _as_slice(self._ctrl_ff)
+        # Cached views into MjData and the step size, for the hot path.
+        self._act = self.data.act
+        self._ctrl = self.data.ctrl
+        self._dt = float(m.opt.timestep)
+        self._acc_buf = np.zeros(m.nv)  # scratch for the inertial feed-forward M(q) a
+        self._tau_buf = np.zeros(m.nv)
+        self._vmax = np.tile(baxter.MAX_SPEED, 2)
+        self._vmin = -self._vmax
+        self._amax = np.tile(MAX_ACCEL, 2)
+        # Planning deceleration: 80% of the bound, leaving room for the chunked update.
+        self._two_a = 2.0 * 0.8 * self._amax
+        self._dv_k, self._dv_max, self._dv_min = 0, self._amax, -self._amax
+        self._lower = np.tile(baxter.LOWER, 2)
+        self._upper = np.tile(baxter.UPPER, 2)
+        self._arm_slice = {"right": slice(0, 7), "left": slice(7, 14)}
+        self._arm_index = {"right": 0, "left": 1}
+        self._arm_slices = (slice(0, 7), slice(7, 14))
+        self._lower_arm = {a: self._lower[sl].copy() for a, sl in self._arm_slice.items()}
+        self._upper_arm = {a: self._upper[sl].copy() for a, sl in self._arm_slice.items()}
+
+        self.finger_names = tuple(f"{arm}_gripper_{s}_finger_joint" for arm in baxter.ARMS for s in ("l", "r"))
+        self._finger_q = np.array([m.jnt_qposadr[m.joint(n).id] for n in self.finger_names])
+        self._finger_v = np.array([m.jnt_dofadr[m.joint(n).id] for n in self.finger_names])
+        self._finger_ctrl = {arm: np.array([m.actuator(f"{arm}_gripper_{s}").id for s in ("l", "r")])
+                             for arm in baxter.ARMS}
+        self.joint_names = tuple(names) + self.finger_names
+
+        self._hand_body = {arm: m.body(f"{arm}_hand").id for arm in baxter.ARMS}
+        self._hand_site = {arm: m.site(f"{arm}_hand").id for arm in baxter.ARMS}
+        self._ft_site = {arm: m.site(f"{arm}_ft").id for arm in baxter.ARMS}
+        self._ft_force = {arm: m.sensor(f"{arm}_ft_force") for arm in baxter.ARMS}
+        self._ft_torque = {arm: m.sensor(f"{arm}_ft_torque") for arm in baxter.ARMS}
+        self._ft_adr = {arm: (int(m.sensor_adr[self._ft_force[arm].id]),
+                              int(m.sensor_adr[self._ft_torque[arm].id])) for arm in baxter.ARMS}
+        self._tare = {arm: np.zeros(6) for arm in baxter.ARMS}
+
+        # Objects: bodies with a free joint (bricks) and mocap bodies (puppet, teacher bricks).
+        self.free_objects: dict[str, int] = {}
+        for j in range(m.njnt):
+            if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
+                self.free_objects[m.body(m.jnt_bodyid[j]).name] = int(m.jnt_qposadr[j])
+        self.mocap_bodies: dict[str, int] = {
+            m.body(b).name: int(m.body_mocapid[b]) for b in range(m.nbody) if m.body_mocapid[b] >= 0}
+        self.layout = layout or default_layout(list(self.free_objects))
+
+        self._goal = np.zeros(14)
+        self._v_cmd = np.zeros(14)
+        # Streamed goals: their velocity (from successive commands), the time of each arm's
+        # last command and the interval between its last two.
+        self._v_goal = np.zeros(14)
+        self._goal_eff = np.zeros(14)
+        self._cmd_t = [-math.inf, -math.inf]
+        self._cmd_dt = [0.0, 0.0]
+        self._goal_moving = [False, False]
+        self._moving = False
+        self.reset(seed)
+
+    # ------------------------------------------------------------------ frames
+    @property
+    def base_in_world(self) -> Pose:
+        """The torso (base) frame's pose in the MuJoCo world frame."""
+        return Pose(self._p0.copy(), self._q0.copy())
+
+    def _base_rt(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._p0, self._r0
+
+    def world_to_base(self, p_world: np.ndarray, r_world: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray | None]:
+        """A world point (and optionally rotation) in the base frame."""
+        p0, r0 = self._base_rt()
+        p = r0.T @ (np.asarray(p_world, dtype=float) - p0)
+        return p, (None if r_world is None else r0.T @ r_world)
+
+    def base_to_world(self, p_base: np.ndarray, r_base: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray | None]:
+        """A base-frame point (and optionally rotation) in the world frame."""
+        p0, r0 = self._base_rt()
+        p = r0 @ np.asarray(p_base, dtype=float) + p0
+        return p, (None if r_base is None else r0 @ r_base)
+
+    # ------------------------------------------------------------------ time and stepping
+    @property
+    def time(self) -> float:
+        """Simulated time in seconds since the last reset."""
+        return float(self.data.time)
+
+    @property
+    def timestep(self) -> float:
+        return float(self.model.opt.timestep)
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` physics steps of 1 ms. The joint-target rate limiter runs once per
+        chunk of up to :data:`CONTROL_CHUNK` steps; MuJoCo integrates the targets between."""
+        m, d = self.model, self.data
+        while n > 0:
+            k = min(n, CONTROL_CHUNK)
+            if self._moving:
+                self._update_rates(k)
+            mujoco.mj_step(m, d, nstep=k)
+            n -= k
+
+    def _update_rates(self, k: int) -> None:
+        """Choose joint target speeds for the next ``k`` steps: an acceleration-bounded,
+        speed-limited approach to the goal that arrives exactly (trapezoidal profile).
+        Written for few numpy calls (each costs ~1 us on 14-vectors): it runs every 10 ms
+        while an arm moves."""
+        horizon = k * self._dt
+        if k != self._dv_k:  # per-chunk speed change bound, cached for the usual chunk size
+            self._dv_k, self._dv_max = k, self._amax * horizon
+            self._dv_min = -self._dv_max
+        goal = self._goal
+        if self._goal_moving[0] or self._goal_moving[1]:
+            # Streamed goals: extrapolate each at its velocity until the next command is due
+            # (1.5 intervals, for jitter); if none came, the stream has ended and the last
+            # command is the goal again (so the arm ends exactly where it was sent).
+            now = self.data.time
+            goal = self._goal_eff
+            goal[:] = self._goal
+            for i, sl in enumerate(self._arm_slices):
+                if self._goal_moving[i]:
+                    age = now - self._cmd_t[i]
+                    if age > 1.5 * self._cmd_dt[i] + 1e-9:
+                        self._v_goal[sl] = 0.0
+                        self._goal_moving[i] = False
+                    elif age > 0.0:
+                        goal[sl] += self._v_goal[sl] * age
+        err = goal - self._act[self._act_sl]
+        dist = np.abs(err)
+        # Relative to the (moving) goal: the fastest speed from which the target can still
+        # stop at it or, within one chunk, the speed that lands on it exactly; plus the goal's
+        # own speed; within the speed limit.
+        v_rel = np.copysign(np.minimum(dist / horizon, np.sqrt(self._two_a * dist)), err)
+        v_des = np.minimum(np.maximum(self._v_goal + v_rel, self._vmin), self._vmax)
+        dv = np.minimum(np.maximum(v_des - self._v_cmd, self._dv_min), self._dv_max)
+        v = self._v_cmd + dv
+        self._v_cmd = v
+        ctrl = self._ctrl
+        ctrl[self._pos_sl] = v
+        ctrl[self._vel_sl] = v
+        if dv @ dv > 0.0:
+            # Inertial feed-forward: the target's velocity steps by dv at the chunk start;
+            # asking the joints for the mean acceleration dv / horizon over the chunk (through
+            # the full mass matrix, so coupled joints help each other) removes most servo lag.
+            self._acc_buf[self._v_adr] = dv / horizon
+            mujoco.mj_mulM(self.model, self.data, self._tau_buf, self._acc_buf)
+            ctrl[self._ff_sl] = self._tau_buf[self._v_adr]
+        else:
+            ctrl[self._ff_sl] = 0.0
+        if dist @ dist < _TOL2 and v @ v < _TOL2:
+            self._stop_rates()
+
+    def _stop_rates(self) -> None:
+        d = self.data
+        self._v_cmd = np.zeros(14)
+        d.ctrl[self._pos_sl] = 0.0
+        d.ctrl[self._vel_sl] = 0.0
+        d.ctrl[self._ff_sl] = 0.0
+        self._moving = False
+
+    # ------------------------------------------------------------------ commands
+    def _arm(self, arm: str) -> slice:
+        try:
+            return self._arm_slice[arm]
+        except KeyError:
+            raise ValueError(f"unknown arm {arm!r}; expected one of {baxter.ARMS}") from None
+
+    def set_joint_targets(self, arm: str, q: Sequence[float] | np.ndarray) -> None:
+        """Goal joint angles (7, rad) for one arm, clamped to the joint limits. The sim's
+        joint target moves there at Baxter's speed limits.
+
+        Goals may be streamed (a trajectory sampled at 20 Hz or faster, e.g. the executor's
+        100 Hz): commands that follow each other within :data:`STREAM_GAP_S` give the goal a
+        velocity; the target follows the goal extrapolated at that velocity until the next
+        command is due, without the lag a stop-at-every-goal profile would add. When the
+        commands stop (1.5 intervals), the last one is the goal."""
+        sl = self._arm(arm)
+        q = np.asarray(q, dtype=float)
+        # dot, not sum/isfinite: a BLAS call is the cheapest reduction on a 7-vector, and this
+        # runs at 100 Hz per arm. Any NaN or inf makes it non-finite.
+        if q.shape != (7,) or not math.isfinite(q @ q):
+            raise ValueError(f"expected 7 finite joint angles, got {q!r}")
+        i = self._arm_index[arm]
+        old = self._goal[sl].copy()
+        # minimum/maximum, not np.clip (several times slower on small arrays).
+        goal = np.minimum(np.maximum(q, self._lower_arm[arm]), self._upper_arm[arm], out=self._goal[sl])
+        now = self.data.time
+        gap = now - self._cmd_t[i]
+        if 0.0 < gap <= STREAM_GAP_S:
+            vmax = self._vmax[sl]
+            self._v_goal[sl] = np.minimum(np.maximum((goal - old) / gap, -vmax), vmax)
+            self._cmd_dt[i] = gap
+            self._goal_moving[i] = True
+        elif gap > STREAM_GAP_S:
+            self._v_goal[sl] = 0.0
+            self._goal_moving[i] = False
+        self._cmd_t[i] = now
+        self._moving = True
+
+    def hold(self, arm: str) -> None:
+        """Stop the arm where it is now: target and goal jump to the measured joint angles
+        (so a force-guarded stop does not keep pushing towards the old goal)."""
+        sl = self._arm(arm)
+        d = self.data
+        q = np.clip(d.qpos[self._q_adr[sl]], self._lower[sl], self._upper[sl])
+        d.act[self._act_adr[sl]] = q
+        self._goal[sl] = q
+        self._v_cmd[sl] = 0.0
+        self._v_goal[sl] = 0.0
+        i = self._arm_index[arm]
+        self._cmd_t[i], self._goal_moving[i] = -math.inf, False
+        d.ctrl[self._ctrl_pos[sl]] = 0.0
+        d.ctrl[self._ctrl_vel[sl]] = 0.0
+        d.ctrl[self._ctrl_ff[sl]] = 0.0
+
+    def joint_targets(self, arm: str) -> np.ndarray:
+        """The sim's current (rate-limited) joint target for one arm."""
+        return self.data.act[self._act_adr[self._arm(arm)]].copy()
+
+    def joint_goal(self, arm: str) -> np.ndarray:
+        """The last goal given by :meth:`set_joint_targets` (clamped)."""
+        return self._goal[self._arm(arm)].copy()
+
+    def set_gripper(self, arm: str, command: str | float) -> None:
+        """Gripper command: "open", "close", or a per-finger opening in metres in [0, 0.04]
+        (the gap between the pads is 8 mm + twice that). Closing on an object squeezes it
+        with up to the finger servo's force limit (25 N per finger)."""
+        self._arm(arm)
+        if isinstance(command, str):
+            table = {"open": GRIPPER_OPEN, "close": GRIPPER_CLOSED, "closed": GRIPPER_CLOSED}
+            if command.lower() not in table:
+                raise ValueError(f"gripper command must be 'open', 'close' or metres, got {command!r}")
+            value = table[command.lower()]
+        else:
+            value = float(command)
+            if not math.isfinite(value):
+                raise ValueError(f"gripper opening must be finite, got {command!r}")
+        self.data.ctrl[self._finger_ctrl[arm]] = min(max(value, GRIPPER_CLOSED), GRIPPER_OPEN)
+
+    def gripper_opening(self, arm: str) -> float:
+        """Measured per-finger opening (m), the mean of the two fingers."""
+        self._arm(arm)
+        i = 0 if arm == "right" else 2
+        return float(np.mean(self.data.qpos[self._finger_q[i:i + 2]]))
+
+    # ------------------------------------------------------------------ state
+    def joint_state(self) -> JointStateSample:
+        """All 14 arm joints then the 4 finger joints. Efforts are the servo torque plus the
+        gravity compensation torque (what Baxter's joint torque sensors report)."""
+        d = self.data
+        q = np.concatenate([d.qpos[self._q_adr], d.qpos[self._finger_q]])
+        dof = np.concatenate([self._v_adr, self._finger_v])
+        v = d.qvel[dof].copy()
+        effort = d.qfrc_actuator[dof] + d.qfrc_gravcomp[dof]
+        return JointStateSample(self.joint_names, q, v, effort)
+
+    def arm_positions(self, arm: str) -> np.ndarray:
+        """Measured joint angles (7) of one arm."""
+        return self.data.qpos[self._q_adr[self._arm(arm)]].copy()
+
+    def hand_pose(self, arm: str) -> Pose:
+        """Pose of the URDF hand frame in the base frame (what ``forward_kinematics`` gives)."""
+        self._arm(arm)
+        d = self.data
+        sid = self._hand_site[arm]
+        p, r = self.world_to_base(d.site_xpos[sid], d.site_xmat[sid].reshape(3, 3))
+        return Pose(p, cameras.matrix_to_quat(r))
+
+    def gripper_pose(self, arm: str) -> Pose:
+        """Pose of the gripper's tool centre point (between the finger pads) in the base frame."""
+        hand = self.hand_pose(arm)
+        r = cameras.quat_to_matrix(hand.quaternion)
+        return Pose(hand.position + r[:, 2] * GRIPPER_TCP_OFFSET, hand.quaternion)
+
+    def _raw_wrench_hand(self, arm: str) -> np.ndarray:
+        """External wrench on the gripper in the hand frame, before taring.
+
+        MuJoCo's force/torque sensors report what the parent (W2 link) exerts on the hand
+        body's subtree, in the site frame. At rest that just carries the gripper's weight, so
+        the environment's wrench is  F_ext = -F_sensor - m g  and  T_ext = -T_sensor - c x m g,
+        with m and c the mass and centre of mass of the subtree below the sensor (gripper and
+        fingers, whatever their opening). This compensation holds in any orientation."""
+        m, d = self.model, self.data
+        fa, ta = self._ft_adr[arm]
+        f_s = d.sensordata[fa:fa + 3]
+        t_s = d.sensordata[ta:ta + 3]
+        sid, bid = self._ft_site[arm], self._hand_body[arm]
+        r = d.site_xmat[sid].reshape(3, 3)
+        weight = m.body_subtreemass[bid] * m.opt.gravity
+        lever = d.subtree_com[bid] - d.site_xpos[sid]
+        f_g = r.T @ weight
+        t_g = r.T @ np.cross(lever, weight)
+        return np.concatenate([-f_s - f_g, -t_s - t_g])
+
+    def tare(self, arm: str | None = None) -> None:
+        """Zero the wrist sensor(s) at the current reading (call with the gripper empty and the
+        arm at rest). The analytic gravity compensation already removes the gripper's weight;
+        the tare takes out what is left (servo and contact-solver residue), like taring a real
+        F/T sensor."""
+        for a in (baxter.ARMS if arm is None else (arm,)):
+            self._arm(a)
+            self._tare[a] = self._raw_wrench_hand(a)
+
+    def wrist_wrench(self, arm: str, frame: str = "hand") -> Wrench:
+        """Force (N) and torque (N m) the environment exerts on the gripper, measured by the
+        wrist F/T sensor between W2 and the gripper, gravity-compensated and tared (~0 at rest
+        with the gripper empty). Torque is about the hand-frame origin. ``frame="base"``
+        rotates both into the base frame: pressing the gripper down on the table reads
+        +z force there."""
+        self._arm(arm)
+        w = self._raw_wrench_hand(arm) - self._tare[arm]
+        if frame == "hand":
+            return Wrench(w[:3].copy(), w[3:].copy(), "hand")
+        if frame != "base":
+            raise ValueError(f"frame must be 'hand' or 'base', got {frame!r}")
+        d = self.data
+        _, r = self.world_to_base(np.zeros(3), d.site_xmat[self._ft_site[arm]].reshape(3, 3))
+        assert r is not None
+        return Wrench(r @ w[:3], r @ w[3:], "base")
+
+    def object_poses(self) -> dict[str, Pose]:
+        """Ground-truth base-frame poses of the free objects (bricks) and the mocap bodies
+        (puppet parts, the teacher's bricks)."""
+        d = self.data
+        p0, r0 = self._base_rt()
+        q_base_inv = cameras.matrix_to_quat(r0.T)
+        out: dict[str, Pose] = {}
+        for name, adr in self.free_objects.items():
+            out[name] = self._pose_from_world(d.qpos[adr:adr + 3], d.qpos[adr + 3:adr + 7], p0, r0, q_base_inv)
+        for name, mid in self.mocap_bodies.items():
+            out[name] = self._pose_from_world(d.mocap_pos[mid], d.mocap_quat[mid], p0, r0, q_base_inv)
+        return out
+
+    @staticmethod
+    def _pose_from_world(p: np.ndarray, q: np.ndarray, p0: np.ndarray, r0: np.ndarray,
+                         q_base_inv: np.ndarray) -> Pose:
+        quat = np.empty(4)
+        mujoco.mju_mulQuat(quat, q_base_inv, np.asarray(q, dtype=float))
+        return Pose(r0.T @ (np.asarray(p) - p0), quat / np.linalg.norm(quat))
+
+    def set_object_pose(self, name: str, position: np.ndarray, quaternion: np.ndarray | None = None) -> None:
+        """Teleport a free object (base frame) and zero its velocity (tests, scripted setups)."""
+        if name not in self.free_objects:
+            raise KeyError(f"no free object {name!r}; have {sorted(self.free_objects)}")
+        adr = self.free_objects[name]
+        p, _ = self.base_to_world(position)
+        self.data.qpos[adr:adr + 3] = p
+        if quaternion is not None:
+            self.data.qpos[adr + 3:adr + 7] = self._quat_to_world(quaternion)
+        dof = self.model.jnt_dofadr[self.model.body_jntadr[self.model.body(name).id]]
+        self.data.qvel[dof:dof + 6] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+
+    def _quat_to_world(self, q_base: np.ndarray) -> np.ndarray:
+        out = np.empty(4)
+        mujoco.mju_mulQuat(out, self._q0, np.asarray(q_base, dtype=float) / np.linalg.norm(q_base))
+        return out
+
+    def set_mocap(self, name: str, position: np.ndarray, quaternion: np.ndarray | None = None) -> None:
+        """Pose a mocap body (puppet part, teacher brick) in the base frame. Takes effect in
+        the next physics step (and the next render)."""
+        if name not in self.mocap_bodies:
+            raise KeyError(f"no mocap body {name!r}; have {sorted(self.mocap_bodies)}")
+        mid = self.mocap_bodies[name]
+        p, _ = self.base_to_world(position)
+        self.data.mocap_pos[mid] = p
+        if quaternion is not None:
+            self.data.mocap_quat[mid] = self._quat_to_world(quaternion)
+
+    def pose_puppet(self, points: Mapping[str, Sequence[float]]) -> None:
+        """Pose the teaching puppet from body points in the base frame. Keys (any subset):
+        head, neck, spine_shoulder, spine_base, shoulder_left/right, elbow_left/right,
+        hand_left/right (hip and feet are implied by spine_base). Spheres go to the points,
+        limb capsules between them."""
+        pts = {k: np.asarray(v, dtype=float) for k, v in points.items()}
+        for key in ("head", "shoulder_left", "shoulder_right", "elbow_left", "elbow_right",
+                    "hand_left", "hand_right"):
+            if key in pts and f"puppet_{key}" in self.mocap_bodies:
+                self.set_mocap(f"puppet_{key}", pts[key])
+        segments = {
+            "puppet_torso": ("spine_shoulder", "spine_base"),
+            "puppet_neck": ("head", "spine_shoulder"),
+            "puppet_upper_arm_left": ("shoulder_left", "elbow_left"),
+            "puppet_upper_arm_right": ("shoulder_right", "elbow_right"),
+            "puppet_forearm_left": ("elbow_left", "hand_left"),
+            "puppet_forearm_right": ("elbow_right", "hand_right"),
+        }
+        for body, (a, b) in segments.items():
+            if a in pts and b in pts and body in self.mocap_bodies:
+                self.set_mocap(body, (pts[a] + pts[b]) / 2, _quat_z_to(pts[b] - pts[a]))
+        if "spine_base" in pts and "puppet_legs" in self.mocap_bodies:
+            base = pts["spine_base"]
+            floor_z = self.world_to_base(np.zeros(3))[0][2]
+            self.set_mocap("puppet_legs", np.array([base[0], base[1], (base[2] + floor_z) / 2]))
+
+    # ------------------------------------------------------------------ cameras
+    def _camera_id(self, camera: str) -> int:
+        cid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+        if cid < 0:
+            names = [self.model.camera(i).name for i in range(self.model.ncam)]
+            raise ValueError(f"no camera {camera!r}; have {names}")
+        return cid
+
+    def camera_names(self) -> list[str]:
+        return [self.model.camera(i).name for i in range(self.model.ncam)]
+
+    def render(self, camera: str, width: int = 320, height: int = 240,
+               depth: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+        """Render ``camera``: RGB (height, width, 3) uint8 and, with ``depth``, depth
+        (height, width) float32 in metres along the optical axis (one render pass for both);
+        otherwise ``None`` for depth. Pixels beyond the far plane read as the far distance."""
+        cid = self._camera_id(camera)
+        if self._renderer is None:
+            self._renderer = _Offscreen(self.model)
+        return self._renderer.render(self.data, cid, int(width), int(height), depth)
+
+    def camera_info(self, camera: str, width: int = 320, height: int = 240) -> CameraInfo:
+        """Intrinsics for a ``width`` x ``height`` image and the camera's optical-frame pose
+        (x right, y down, z forward) in the base frame, matching :meth:`render`."""
+        cid = self._camera_id(camera)
+        d = self.data
+        intr = cameras.intrinsics_from_fovy(float(self.model.cam_fovy[cid]), width, height)
+        p, r = self.world_to_base(d.cam_xpos[cid], cameras.optical_from_mujoco(d.cam_xmat[cid]))
+        assert r is not None
+        return CameraInfo(camera, intr, p, cameras.matrix_to_quat(r))
+
+    def close(self) -> None:
+        """Free the rendering context (the simulator stays usable without rendering)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __enter__(self) -> Simulator:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ diagnostics
+    def warnings(self) -> dict[str, int]:
+        """MuJoCo warning counters since the last reset (e.g. ``badqacc``: the simulation
+        blew up and MuJoCo reset the state; ``contactfull``: contact buffer overflow).
+        Only non-zero counters are listed."""
+        out = {}
+        for w, name in _WARNING_NAMES.items():
+            n = int(self.data.warning[w].number)
+            if n:
+                out[name] = n
+        return out
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, seed: int | None = None, layout: Layout | None = None) -> None:
+        """Arms to Baxter's neutral pose, grippers open, free objects placed at random within
+        ``layout`` (default: :attr:`layout`) using ``seed``, then a short settle and a tare of
+        the wrist sensors."""
+        m, d = self.model, self.data
+        if self._home_key >= 0:
+            mujoco.mj_resetDataKeyframe(m, d, self._home_key)
+        else:
+            mujoco.mj_resetData(m, d)
+        rng = np.random.default_rng(seed)
+        self._place_objects(rng, layout or self.layout)
+        for arm in baxter.ARMS:
+            self.set_gripper(arm, "open")
+        d.qpos[self._finger_q] = GRIPPER_OPEN
+        d.act[self._act_adr] = np.clip(d.qpos[self._q_adr], self._lower, self._upper)
+        self._goal = d.act[self._act_adr].copy()
+        self._v_goal = np.zeros(14)
+        self._cmd_t = [-math.inf, -math.inf]
+        self._goal_moving = [False, False]
+        self._stop_rates()
+        mujoco.mj_forward(m, d)
+        self.step(int(round(TARE_SETTLE_S / m.opt.timestep)))
+        self.tare()
+        d.time = 0.0
+        # Warnings raised while settling belong to the reset, not to the run.
+        for w in range(len(d.warning)):
+            d.warning[w].number = 0
+
+    def _place_objects(self, rng: np.random.Generator, layout: Layout) -> None:
+        d = self.data
+        placed: list[np.ndarray] = []
+        for name, ((x0, x1), (y0, y1), (w0, w1)) in layout.ranges.items():
+            if name not in self.free_objects:
+                raise KeyError(f"layout names {name!r}, not a free object of this scene")
+            adr = self.free_objects[name]
+            z_world = d.qpos[adr + 2]
+            for _ in range(1000):
+                xy = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
+                if all(np.linalg.norm(xy - o) >= layout.min_separation for o in placed):
+                    break
+            else:
+                raise ValueError(f"could not place {name} {layout.min_separation} m from the others")
+            placed.append(xy)
+            yaw = rng.uniform(w0, w1)
+            p_base, _ = self.world_to_base(np.array([0.0, 0.0, z_world]))
+            p, _ = self.base_to_world(np.array([xy[0], xy[1], p_base[2]]))
+            d.qpos[adr:adr + 3] = p
+            d.qpos[adr + 3:adr + 7] = self._quat_to_world(np.array([math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]))
+
+
+def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
+    """A slice for contiguous ascending indices (fast views), else the index array itself."""
+    if len(idx) and np.all(np.diff(idx) == 1):
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return idx
+
+
+def _quat_z_to(direction: np.ndarray) -> np.ndarray:
+    """Quaternion (w, x, y, z) turning +z onto ``direction`` (identity if it is ~zero)."""
+    n = np.linalg.norm(direction)
+    if n < 1e-9:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    a = direction / n
+    z = np.array([0.0, 0.0, 1.0])
+    c = float(np.dot(z, a))
+    if c < -1.0 + 1e-9:
+        return np.array([0.0, 1.0, 0.0, 0.0])
+    axis = np.cross(z, a)
+    q = np.array([1.0 + c, *axis])
+    return q / np.linalg.norm(q)

@@ -1,0 +1,172 @@
+"""Real Zenoh sessions on loopback: typed pub/sub, queryables, bad payloads, liveliness."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from protocol import codec
+from protocol import messages as m
+from protocol.arrays import NDArray
+from protocol.keys import Keys
+from services.runtime import BusConfig, Node, open_session
+from tests.helpers import running
+
+
+class Talker(Node):
+    kind = "talker"
+    outputs = ("task_cmd", "skeleton_raw")
+
+    async def setup(self) -> None:
+        self.cmd = self.publisher(self.keys.task_cmd)
+        self.skel = self.publisher(self.keys.skeleton_raw)
+        self.demos = {"d1": m.TaskStatus(state="idle")}
+        self.queryable(self.keys.pattern("demo"), self._serve)
+
+    def _serve(self, key_expr: str, params: str) -> list[tuple[str, m.Message]]:
+        demo = m.Demonstration(demo_id="d1", skill="s", arm="right", joint_names=["a"],
+                               times=NDArray.of([0.0, 1.0]), positions=NDArray.of([[0.0], [1.0]]))
+        return [(self.keys.demo("d1"), demo)]
+
+
+class Listener(Node):
+    kind = "listener"
+    inputs = ("task_cmd", "skeleton_raw")
+
+    async def setup(self) -> None:
+        self.commands: list[str] = []
+        self.subscribe(self.keys.task_cmd, lambda k, msg: self.commands.append(msg.command))
+        self.skeletons = self.subscribe(self.keys.skeleton_raw)
+
+
+def _skeleton(x: float) -> m.SkeletonFrame:
+    return m.SkeletonFrame(positions=NDArray.of(np.full((25, 3), x)),
+                           states=NDArray.of(np.full(25, 2, np.uint8)))
+
+
+async def _until(pred, timeout: float = 3.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        await asyncio.sleep(0.01)
+    return pred()
+
+
+async def test_typed_pub_sub_and_queryable(bus) -> None:
+    listener, talker = Listener(bus=bus), Talker(bus=bus)
+    async with running(listener, talker):
+        for verb in ("teach", "learn", "reproduce"):
+            talker.cmd.put(m.TaskCommand(command=verb))
+        for x in range(20):
+            talker.skel.put(_skeleton(float(x)))
+        assert await _until(lambda: len(listener.commands) == 3)
+        assert listener.commands == ["teach", "learn", "reproduce"]  # FIFO: in order, none lost
+        key, latest = await asyncio.wait_for(listener.skeletons.get(), 2)
+        await asyncio.sleep(0.1)
+        # Latest-value: after a burst the newest frame is what a reader gets.
+        while True:
+            try:
+                key, latest = await asyncio.wait_for(listener.skeletons.get(), 0.2)
+            except TimeoutError:
+                break
+        assert latest.positions.numpy()[0, 0] == 19.0
+        assert latest.header.source == "talker" and latest.header.seq == 20
+        replies = await listener.query(listener.keys.pattern("demo"))
+        assert [k for k, _ in replies] == ["lfd/baxter/learner/demos/d1"]
+        assert replies[0][1].positions.numpy()[1, 0] == 1.0
+
+
+async def test_garbage_payload_counted_and_node_survives(bus) -> None:
+    listener, talker = Listener(bus=bus), Talker(bus=bus)
+    async with running(listener, talker):
+        key = talker.keys.task_cmd
+        for payload in (b"garbage", b"\x81\xa7command\x05", b""):
+            talker.session.put(key, payload)
+        await asyncio.sleep(0.2)
+        talker.cmd.put(m.TaskCommand(command="teach"))
+        assert await _until(lambda: listener.commands == ["teach"])
+        assert listener.counters.decode_errors[key] == 3
+        health = listener.health()
+        assert health.decode_errors[key] == 3 and "TaskCommand" in health.last_error
+
+
+async def test_health_published_every_second(bus) -> None:
+    listener, talker = Listener(bus=bus), Talker(bus=bus)
+    async with running(listener, talker):
+        inbox = talker.subscribe(talker.keys.health("listener"), delivery="fifo")
+        key, first = await asyncio.wait_for(inbox.get(), 2.5)
+        key, second = await asyncio.wait_for(inbox.get(), 2.5)
+        assert isinstance(first, m.Health) and first.node == "listener"
+        assert 0.5 < second.uptime_s - first.uptime_s < 1.6
+
+
+def _lfd(*args: str, timeout: float = 20) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_liveliness_in_lfd_nodes_and_gone_after_kill(port, tmp_path) -> None:
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "run", "recorder", "--port",
+                             str(port), "--output", str(tmp_path / "r.mcap"), "--name", "rec1"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline, rows = time.monotonic() + 15, []
+        while time.monotonic() < deadline:
+            out = _lfd("nodes", "--json", "--port", str(port), "--wait", "1.2")
+            rows = json.loads(out.stdout or "[]")
+            if any(r["node"] == "rec1" and r["alive"] for r in rows):
+                break
+        assert any(r["node"] == "rec1" and r["alive"] and r["pid"] == proc.pid for r in rows), rows
+        bus = BusConfig(port=port)
+        session = open_session(bus, take_anchor=False)
+        gone = threading.Event()
+        watch = session.liveliness().declare_subscriber(
+            Keys().alive("rec1"),
+            lambda s: gone.set() if s.kind == zenoh.SampleKind.DELETE else None, history=True)
+        time.sleep(0.3)
+        os.kill(proc.pid, signal.SIGKILL)
+        killed = time.monotonic()
+        assert gone.wait(5), "liveliness token never went away"
+        gone_after = time.monotonic() - killed
+        watch.undeclare()
+        session.close()
+        print(f"liveliness token gone {gone_after * 1000:.0f} ms after SIGKILL")
+        assert gone_after < 2.0
+        proc.wait(5)
+        out = _lfd("nodes", "--json", "--port", str(port), "--wait", "0.3")
+        rows = json.loads(out.stdout or "[]")
+        assert not any(r["node"] == "rec1" and r["alive"] for r in rows), rows
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_lfd_pub_refuses_bad_input(port) -> None:
+    out = _lfd("pub", "task/cmd", "TaskCommand", "{not json", "--port", str(port), "--wait", "0")
+    assert out.returncode != 0 and "invalid JSON" in out.stderr
+    out = _lfd("pub", "task/cmd", "NoSuchType", "{}", "--port", str(port))
+    assert out.returncode != 0 and "unknown message type 'NoSuchType'" in out.stderr
+    out = _lfd("pub", "task/cmd", "TaskCommand", '{"command": "dance"}', "--port", str(port))
+    assert out.returncode != 0 and "command" in out.stderr
+    out = _lfd("pub", "task/cmd", "Health", '{"node": "x"}', "--port", str(port))
+    assert out.returncode != 0 and "carries TaskCommand" in out.stderr
+
+
+def test_decode_error_type_is_single() -> None:
+    try:
+        codec.decode(b"\x00", m.Health, "k")
+    except codec.DecodeError as err:
+        assert err.key == "k" and err.type_name == "Health"
+    else:
+        raise AssertionError("garbage decoded")

@@ -1,0 +1,238 @@
+"""Codec round trips for every message type, schemas, key building and bad payloads."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import msgspec
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from protocol import codec
+from protocol import messages as m
+from protocol.arrays import NDArray
+from protocol.keys import SPECS, Keys, UnknownKeyError
+
+finite = st.floats(-1e6, 1e6, allow_nan=False)
+names = st.text(st.characters(whitelist_categories=("Ll", "Nd")), min_size=1, max_size=8)
+headers = st.builds(m.Header, stamp_ns=st.integers(0, 2**62), frame_id=names,
+                    seq=st.integers(0, 2**31), source=names)
+
+
+def arrays(shape: tuple[int, ...], dtype: str = "<f8") -> st.SearchStrategy[NDArray]:
+    n = int(np.prod(shape))
+    return st.lists(finite, min_size=n, max_size=n).map(
+        lambda v: NDArray.of(np.array(v, dtype=dtype).reshape(shape)))
+
+
+def vec(n: int) -> st.SearchStrategy[list[float]]:
+    return st.lists(finite, min_size=n, max_size=n)
+
+
+@st.composite
+def joint_state(draw):
+    n = draw(st.integers(1, 14))
+    return m.JointState(header=draw(headers), names=[f"j{i}" for i in range(n)],
+                        position=draw(arrays((n,))), velocity=draw(arrays((n,))),
+                        effort=draw(arrays((n,))))
+
+
+@st.composite
+def camera_frame(draw):
+    w, h = draw(st.integers(1, 6)), draw(st.integers(1, 6))
+    enc = draw(st.sampled_from(["rgb8", "32FC1", "mono8"]))
+    bpp = m.CameraFrame.BYTES_PER_PIXEL[enc]
+    return m.CameraFrame(header=draw(headers), camera="head_camera", width=w, height=h,
+                         encoding=enc, step=w * bpp,
+                         data=draw(st.binary(min_size=w * h * bpp, max_size=w * h * bpp)),
+                         fx=draw(finite), fy=draw(finite), cx=draw(finite), cy=draw(finite),
+                         position=draw(vec(3)), orientation=draw(vec(4)))
+
+
+@st.composite
+def skill_model(draw):
+    k, d = draw(st.integers(1, 4)), draw(st.integers(1, 4))
+    return m.SkillModel(header=draw(headers), skill="s", variables=[f"v{i}" for i in range(d)],
+                        priors=draw(arrays((k,))), means=draw(arrays((k, d))),
+                        covariances=draw(arrays((k, d, d))), n_states=k,
+                        fit=m.FitReport(log_likelihood=draw(finite), n_iter=3, converged=True,
+                                        bic=draw(finite)), demo_ids=["a", "b"])
+
+
+@st.composite
+def demonstration(draw):
+    t, n = draw(st.integers(1, 6)), draw(st.integers(1, 7))
+    return m.Demonstration(header=draw(headers), demo_id="d1", skill="s", arm="right",
+                           joint_names=[f"j{i}" for i in range(n)], times=draw(arrays((t,))),
+                           positions=draw(arrays((t, n))),
+                           hand_track=draw(st.none() | arrays((t, 3))),
+                           lineage=m.Lineage(source="teacher", segmentation={"d": 0.1}))
+
+
+@st.composite
+def trajectory(draw):
+    t, n = draw(st.integers(1, 5)), draw(st.integers(1, 4))
+    return m.Trajectory(header=draw(headers), skill="s", arm="left",
+                        joint_names=[f"j{i}" for i in range(n)], times=draw(arrays((t,))),
+                        means=draw(arrays((t, n))),
+                        covariances=draw(st.none() | arrays((t, n, n))))
+
+
+STRATEGIES: dict[type, st.SearchStrategy] = {
+    m.SkeletonFrame: st.builds(m.SkeletonFrame, header=headers, positions=arrays((25, 3)),
+                               states=st.lists(st.integers(0, 2), min_size=25, max_size=25).map(
+                                   lambda s: NDArray.of(np.array(s, dtype=np.uint8)))),
+    m.JointState: joint_state(),
+    m.EndpointState: st.builds(m.EndpointState, header=headers, arm=st.just("right"),
+                               position=vec(3), orientation=vec(4), force=vec(3), torque=vec(3),
+                               force_hand=vec(3), gripper_opening=finite),
+    m.CameraFrame: camera_frame(),
+    m.ObjectDetections: st.builds(m.ObjectDetections, header=headers, camera=names, objects=st.lists(
+        st.builds(m.ObjectDetection, label=names, position=vec(3), pixel=vec(2), yaw=finite,
+                  area_px=finite, confidence=finite), max_size=3)),
+    m.JointCommand: st.integers(1, 7).flatmap(lambda n: st.builds(
+        m.JointCommand, header=headers, arm=st.just("right"), names=st.just([f"j{i}" for i in range(n)]),
+        positions=arrays((n,)), velocities=st.none() | arrays((n,)))),
+    m.GripperCommand: st.builds(m.GripperCommand, header=headers, arm=st.just("left"),
+                                command=st.sampled_from(["open", "close", "position"]),
+                                position=finite, max_force=finite),
+    m.Fault: st.builds(m.Fault, header=headers, node=names, code=names, message=st.text(), key=names),
+    m.Clock: st.builds(m.Clock, header=headers, real_time_factor=finite),
+    m.PuppetState: st.integers(1, 5).flatmap(lambda n: st.builds(
+        m.PuppetState, header=headers, names=st.just([f"p{i}" for i in range(n)]),
+        points=arrays((n, 3)), grasping=st.booleans(), block_position=st.none() | vec(3))),
+    m.SimTruth: st.builds(m.SimTruth, header=headers, objects=st.lists(st.builds(
+        m.ObjectPose, name=names, position=vec(3), orientation=vec(4)), max_size=3)),
+    m.MappedJoints: st.builds(m.MappedJoints, header=headers, arm=st.just("right"),
+                              names=st.just(["a", "b", "c", "d"]), positions=arrays((4,)),
+                              ok=st.booleans(), reason=st.text(), hand_position=st.none() | vec(3)),
+    m.SegmentEvent: st.builds(m.SegmentEvent, header=headers,
+                              event=st.sampled_from(["start", "end", "abort"]), demo_id=names,
+                              reason=st.text(), start_stamp_ns=st.integers(0, 2**62),
+                              end_stamp_ns=st.integers(0, 2**62),
+                              thresholds=st.dictionaries(names, finite, max_size=3)),
+    m.Demonstration: demonstration(),
+    m.SkillModel: skill_model(),
+    m.Trajectory: trajectory(),
+    m.TaskCommand: st.builds(m.TaskCommand, header=headers, command=st.sampled_from(
+        ["teach", "learn", "reproduce", "pause", "resume", "abort", "reset"]), skill=names,
+        args=st.dictionaries(names, st.text(), max_size=2)),
+    m.TaskStatus: st.builds(m.TaskStatus, header=headers, state=names, previous=names,
+                            trigger=names, cause=st.text(), progress=finite),
+    m.ExecutorGoal: st.builds(m.ExecutorGoal, header=headers, goal_id=names,
+                              action=st.sampled_from(["approach", "insert", "follow"]),
+                              params=st.dictionaries(names, finite, max_size=4), timeout_s=finite),
+    m.ExecutorResult: st.builds(m.ExecutorResult, header=headers, goal_id=names, action=names,
+                                success=st.booleans(), cause=st.text(),
+                                detail=st.dictionaries(names, finite, max_size=3)),
+    m.Health: st.builds(m.Health, header=headers, node=names, pid=st.integers(0, 2**20),
+                        uptime_s=finite, msgs_in=st.dictionaries(names, st.integers(0, 10**9)),
+                        decode_errors=st.dictionaries(names, st.integers(0, 10**9)),
+                        last_error=st.text()),
+}
+
+
+def test_every_type_has_a_strategy() -> None:
+    assert set(STRATEGIES) == set(m.MESSAGE_TYPES.values())
+
+
+@pytest.mark.parametrize("cls", list(STRATEGIES), ids=lambda c: c.__name__)
+def test_round_trip(cls: type) -> None:
+    @settings(max_examples=40, suppress_health_check=[HealthCheck.too_slow], deadline=None)
+    @given(STRATEGIES[cls])
+    def check(msg: m.Message) -> None:
+        assert codec.decode(codec.encode(msg), cls, "k") == msg
+        assert codec.from_json(codec.to_json(msg), cls, "k") == msg
+
+    check()
+
+
+@pytest.mark.parametrize("cls", list(m.MESSAGE_TYPES.values()), ids=lambda c: c.__name__)
+def test_schema_export(cls: type) -> None:
+    schema = codec.json_schema(cls)
+    text = json.dumps(schema)
+    assert schema["title"] == cls.__name__
+    assert "header" in schema["$defs"][cls.__name__]["properties"]
+    assert "schema_version" in text
+    if "NDArray" in schema["$defs"]:
+        assert "values" in schema["$defs"]["NDArray"]["properties"]
+
+
+def _skeleton() -> m.SkeletonFrame:
+    return m.SkeletonFrame(positions=NDArray.of(np.zeros((25, 3))),
+                           states=NDArray.of(np.full(25, 2, np.uint8)))
+
+
+def test_decode_error_names_key_type_and_field() -> None:
+    raw = msgspec.msgpack.decode(codec.encode(_skeleton()))
+    raw["positions"]["shape"] = [25, 2]
+    with pytest.raises(codec.DecodeError) as err:
+        codec.decode(msgspec.msgpack.encode(raw), m.SkeletonFrame, "lfd/baxter/sensors/skeleton/raw")
+    assert err.value.key == "lfd/baxter/sensors/skeleton/raw"
+    assert err.value.type_name == "SkeletonFrame"
+    assert err.value.field == "positions"
+    assert "needs 400 bytes" in str(err.value)
+
+
+@pytest.mark.parametrize("payload", [b"", b"\xc1", b"not msgpack at all", b"\x93\x01\x02\x03",
+                                     msgspec.msgpack.encode({"command": 5})])
+def test_garbage_raises_decode_error(payload: bytes) -> None:
+    with pytest.raises(codec.DecodeError):
+        codec.decode(payload, m.TaskCommand, "k")
+
+
+def test_nan_refused_in_commands_but_allowed_for_lost_joints() -> None:
+    with pytest.raises(ValueError, match="NaN"):
+        m.JointCommand(arm="right", names=["a"], positions=NDArray.of([math.nan]))
+    pos = np.zeros((25, 3))
+    pos[3] = np.nan
+    states = np.full(25, 2, np.uint8)
+    states[3] = 0
+    m.SkeletonFrame(positions=NDArray.of(pos), states=NDArray.of(states))  # lost joint: fine
+    states[3] = 2
+    with pytest.raises(ValueError, match="NaN"):
+        m.SkeletonFrame(positions=NDArray.of(pos), states=NDArray.of(states))
+
+
+def test_missing_field_and_newer_schema_refused() -> None:
+    with pytest.raises(codec.DecodeError, match="missing required field `command`"):
+        codec.decode(msgspec.msgpack.encode({"skill": "x"}), m.TaskCommand, "k")
+    newer = msgspec.msgpack.encode({"command": "teach", "schema_version": 99})
+    with pytest.raises(codec.DecodeError, match="newer"):
+        codec.decode(newer, m.TaskCommand, "k")
+
+
+def test_hostile_array_sizes_refused() -> None:
+    with pytest.raises(ValueError, match="dtype"):
+        NDArray(data=b"1234", shape=[1], dtype="object")
+    with pytest.raises(ValueError, match="bytes"):
+        NDArray(data=b"1234", shape=[10**6, 10**6], dtype="<f8")
+
+
+def test_keys_build_and_parse() -> None:
+    k = Keys()
+    assert k.cmd_joints("right") == "lfd/baxter/cmd/right/joints"
+    assert k.camera("head_camera", "depth") == "lfd/baxter/sensors/camera/head_camera/depth"
+    assert Keys("r2").skeleton_raw == "lfd/r2/sensors/skeleton/raw"
+    assert k.pattern("camera_rgb") == "lfd/baxter/sensors/camera/*/rgb"
+    spec, params = k.parse("lfd/baxter/learner/demos/demo-7")
+    assert spec.type is m.Demonstration and params == {"demo_id": "demo-7"}
+    assert k.type_of("lfd/baxter/task/cmd") is m.TaskCommand
+    with pytest.raises(UnknownKeyError):
+        k.parse("lfd/baxter/no/such/key")
+    with pytest.raises(UnknownKeyError):
+        k.parse("lfd/other/task/cmd")
+    with pytest.raises(ValueError):
+        k.cmd_joints("ri/ght")
+    with pytest.raises(ValueError):
+        Keys("bad robot")
+
+
+def test_every_template_parses_back() -> None:
+    k = Keys()
+    for spec in SPECS:
+        params = {name: "x1" for name in spec.regex.groupindex}
+        assert k.parse(k.build(spec.name, **params))[0] is spec

@@ -1,0 +1,285 @@
+"""Safety layer: each guard on its own, the combined command, and never-NaN properties."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from protocol.baxter import LOWER, MAX_SPEED, UPPER
+from services.executor.safety import (
+    SafetyLimits,
+    SafetyState,
+    clamp_to_limits,
+    deadman,
+    limit_step,
+    limit_velocity,
+    make_safe_command,
+    refuse_non_finite,
+)
+
+MID = (LOWER + UPPER) / 2
+
+
+# --------------------------------------------------------------------------- config
+
+
+def test_default_limits_are_baxters() -> None:
+    lim = SafetyLimits()
+    assert np.array_equal(lim.lower, LOWER) and np.array_equal(lim.upper, UPPER)
+    assert np.array_equal(lim.speed, MAX_SPEED)
+    assert lim.deadman_timeout == 0.2
+    assert np.allclose(SafetyLimits(speed_scale=0.5).speed, MAX_SPEED / 2)
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"lower": LOWER - 0.1},  # wider than Baxter
+    {"upper": UPPER + 0.1},
+    {"lower": UPPER - 0.01, "upper": UPPER - 0.02},  # lower > upper
+    {"max_speed": MAX_SPEED * 2},
+    {"max_speed": np.zeros(7)},
+    {"speed_scale": 0.0},
+    {"speed_scale": 1.5},
+    {"max_step": -1.0},
+    {"deadman_timeout": 0.0},
+    {"deadman_timeout": math.nan},
+    {"lower": np.zeros(6)},
+    {"joint_names": ("a", "b")},
+])
+def test_limits_validation(kwargs: dict) -> None:
+    with pytest.raises(ValueError):
+        SafetyLimits(**kwargs)
+
+
+def test_limits_and_state_are_immutable() -> None:
+    lim = SafetyLimits()
+    with pytest.raises(ValueError):
+        lim.lower[0] = 0.0
+    src = MID.copy()
+    state = SafetyState(last_sent=src)
+    src[0] = 99.0  # the record holds its own copy
+    assert state.last_sent[0] == MID[0]
+    with pytest.raises(ValueError):
+        state.last_sent[0] = 1.0
+
+
+# --------------------------------------------------------------------------- guards
+
+
+def test_clamp_to_limits_clips_and_reports() -> None:
+    q = MID.copy()
+    q[1] = UPPER[1] + 0.5
+    q[3] = LOWER[3] - 0.5
+    out, mask = clamp_to_limits(q)
+    assert out[1] == UPPER[1] and out[3] == LOWER[3]
+    assert mask.tolist() == [False, True, False, True, False, False, False]
+
+
+def test_limit_velocity_bounds_the_move_per_dt() -> None:
+    prev = MID.copy()
+    target = prev + 1.0
+    out, mask = limit_velocity(target, prev, 0.01, MAX_SPEED)
+    assert np.allclose(out - prev, MAX_SPEED * 0.01)
+    assert mask.all()
+    small = prev + 0.001
+    out, mask = limit_velocity(small, prev, 0.01, MAX_SPEED)
+    assert np.array_equal(out, small) and not mask.any()
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.1, math.nan, math.inf])
+def test_limit_velocity_allows_no_motion_for_a_bad_dt(dt: float) -> None:
+    prev = MID.copy()
+    out, _ = limit_velocity(prev + 0.5, prev, dt, MAX_SPEED)
+    assert np.array_equal(out, prev)
+
+
+def test_limit_step_bounds_distance_from_measured() -> None:
+    cur = MID.copy()
+    target = cur + np.array([0.5, -0.5, 0.1, 0.0, 0.3, -0.3, 0.2])
+    out, mask = limit_step(target, cur, 0.25)
+    assert np.all(np.abs(out - cur) <= 0.25 + 1e-12)
+    assert mask.tolist() == [True, True, False, False, True, True, False]
+
+
+def test_refuse_non_finite_names_the_joints() -> None:
+    q = MID.copy()
+    assert refuse_non_finite(q) is None
+    q[2] = math.nan
+    q[6] = math.inf
+    msg = refuse_non_finite(q, tuple(f"right_{s}" for s in ("s0", "s1", "e0", "e1", "w0", "w1",
+                                                             "w2")))
+    assert msg is not None and "right_e0" in msg and "right_w2" in msg and "right_s0" not in msg
+
+
+def test_deadman_holds_after_200ms() -> None:
+    assert deadman(10.0, 10.19) == "pass"
+    assert deadman(10.0, 10.2) == "pass"
+    assert deadman(10.0, 10.21) == "hold"
+    assert deadman(None, 10.0) == "hold"
+    assert deadman(10.0, math.nan) == "hold"
+    assert deadman(10.5, 10.0) == "hold"  # target from the future: clock jumped
+    assert deadman(10.0, 10.3, timeout=0.5) == "pass"
+
+
+# --------------------------------------------------------------------------- combined
+
+ARM = SafetyLimits.for_arm("right")
+
+
+def _running_state(q: np.ndarray, now: float) -> SafetyState:
+    return SafetyState(last_sent=q, last_sent_stamp=now - 0.01, measured=q,
+                       last_target_stamp=now)
+
+
+def test_in_range_target_passes_unchanged() -> None:
+    q = MID.copy()
+    target = q + 0.005
+    cmd = make_safe_command(target, _running_state(q, 5.0), 5.0, ARM)
+    assert not cmd.held and cmd.reasons == [] and not cmd.clamped.any()
+    assert np.array_equal(cmd.positions_sent, target)
+
+
+def test_combined_clamps_to_position_limits() -> None:
+    q = UPPER - 0.001
+    cmd = make_safe_command(UPPER + 1.0, _running_state(q, 5.0), 5.0, ARM)
+    assert np.array_equal(cmd.positions_sent, UPPER)
+    assert cmd.clamped.all() and any("position limits" in r for r in cmd.reasons)
+
+
+def test_combined_rate_limits_and_converges() -> None:
+    lim = SafetyLimits(speed_scale=0.5)
+    q = MID.copy()
+    goal = q + np.array([0.3, -0.2, 0.1, 0.2, 0.5, -0.4, 0.3])
+    state = SafetyState(last_sent=q, last_sent_stamp=0.0, measured=q, last_target_stamp=0.0)
+    now = 0.0
+    for _ in range(200):  # 2 s at 100 Hz, the arm tracking perfectly
+        now += 0.01
+        state = state.with_target_stamp(now)
+        cmd = make_safe_command(goal, state, now, lim)
+        step = np.abs(cmd.positions_sent - state.last_sent)
+        assert np.all(step <= lim.speed * 0.01 + 1e-12)
+        state = state.with_sent(cmd, now).with_measured(cmd.positions_sent)
+    assert np.allclose(state.last_sent, goal)
+
+
+def test_combined_step_limit_against_measured() -> None:
+    q = MID.copy()
+    lim = SafetyLimits(max_step=0.05)
+    # The arm was pushed away: measured 0.1 rad off the last command on s0.
+    meas = q.copy()
+    meas[0] -= 0.1
+    state = SafetyState(last_sent=q, last_sent_stamp=0.99, measured=meas, last_target_stamp=1.0)
+    cmd = make_safe_command(q + 0.01, state, 1.0, lim)
+    # s0 may not be sent further than max_step from where the arm is; velocity bound holds.
+    assert abs(cmd.positions_sent[0] - q[0]) <= lim.speed[0] * 0.01 + 1e-12
+    assert cmd.clamped[0] and any("step limited" in r for r in cmd.reasons)
+
+
+def test_combined_refuses_nan_and_holds_last_sent() -> None:
+    q = MID.copy()
+    target = q.copy()
+    target[3] = math.nan
+    cmd = make_safe_command(target, _running_state(q, 2.0), 2.0, ARM)
+    assert cmd.held and np.array_equal(cmd.positions_sent, q)
+    assert any("right_e1" in r for r in cmd.reasons)
+
+
+def test_combined_deadman_holds_after_200ms() -> None:
+    q = MID.copy()
+    state = SafetyState(last_sent=q, last_sent_stamp=1.0, measured=q + 0.01,
+                        last_target_stamp=1.0)
+    fresh = make_safe_command(q + 0.01, state, 1.19, ARM)
+    assert not fresh.held
+    stale = make_safe_command(q + 0.01, state, 1.21, ARM)
+    assert stale.held and np.array_equal(stale.positions_sent, q)  # last sent, not measured
+    assert "deadman" in stale.reasons[0]
+
+
+def test_hold_without_sent_uses_measured_clamped_and_without_anything_sends_nothing() -> None:
+    meas = UPPER + 0.01  # a joint state slightly past the limits
+    cmd = make_safe_command(None, SafetyState(measured=meas), 0.0, ARM)
+    assert cmd.held and np.array_equal(cmd.positions_sent, UPPER)
+    nothing = make_safe_command(MID, SafetyState(last_target_stamp=0.0), 0.0, ARM)
+    assert nothing.held and nothing.positions_sent is None
+
+
+def test_first_command_moves_gently_from_measured() -> None:
+    meas = MID.copy()
+    state = SafetyState(measured=meas, last_target_stamp=0.0)
+    cmd = make_safe_command(meas + 1.0, state, 0.0, ARM)
+    assert not cmd.held
+    assert np.allclose(cmd.positions_sent - meas, MAX_SPEED * ARM.nominal_dt)
+
+
+def test_wrong_shape_is_refused() -> None:
+    cmd = make_safe_command(np.zeros(6), _running_state(MID, 1.0), 1.0, ARM)
+    assert cmd.held and "shape" in cmd.reasons[0]
+
+
+def test_after_a_pause_motion_restarts_gently() -> None:
+    q = MID.copy()
+    # Last command 5 s ago, but a fresh target now: dt is capped at the deadman timeout.
+    state = SafetyState(last_sent=q, last_sent_stamp=0.0, measured=q, last_target_stamp=5.0)
+    cmd = make_safe_command(q + 2.0, state, 5.0, SafetyLimits(max_step=10.0))
+    assert np.all(np.abs(cmd.positions_sent - q) <= MAX_SPEED * 0.2 + 1e-12)
+
+
+# --------------------------------------------------------------------------- properties
+
+finite_in_limits = arrays(np.float64, 7, elements=st.floats(-1.0, 1.0)).map(
+    lambda u: np.clip(LOWER + (u + 1.0) / 2.0 * (UPPER - LOWER), LOWER, UPPER))
+any_floats = arrays(np.float64, 7, elements=st.floats(allow_nan=True, allow_infinity=True,
+                                                      width=64))
+
+
+@settings(max_examples=300, deadline=None)
+@given(target=st.one_of(st.none(), any_floats),
+       last_sent=st.one_of(st.none(), finite_in_limits),
+       measured=st.one_of(st.none(), any_floats),
+       sent_age=st.floats(-1.0, 5.0),
+       target_age=st.one_of(st.none(), st.floats(-1.0, 1.0)),
+       speed_scale=st.floats(0.05, 1.0),
+       max_step=st.floats(0.01, 1.0))
+def test_never_outputs_nan_and_respects_every_bound(target, last_sent, measured, sent_age,
+                                                   target_age, speed_scale,
+                                                   max_step) -> None:
+    now = 100.0
+    lim = SafetyLimits(speed_scale=speed_scale, max_step=max_step)
+    state = SafetyState(last_sent=last_sent,
+                        last_sent_stamp=None if last_sent is None else now - sent_age,
+                        measured=measured,
+                        last_target_stamp=None if target_age is None else now - target_age)
+    cmd = make_safe_command(target, state, now, lim)
+    assert cmd.clamped.shape == (7,)
+    if cmd.positions_sent is None:
+        assert cmd.held and last_sent is None
+        return
+    out = cmd.positions_sent
+    assert np.isfinite(out).all()
+    assert np.all(out >= lim.lower) and np.all(out <= lim.upper)
+    if last_sent is not None:
+        if cmd.held:
+            assert np.array_equal(out, np.clip(last_sent, lim.lower, lim.upper))
+        else:
+            dt = max(min(sent_age, lim.deadman_timeout), 0.0)
+            assert np.all(np.abs(out - last_sent) <= lim.speed * dt + 1e-9)
+    if not cmd.held:
+        assert target is not None and np.isfinite(target).all()
+        assert target_age is not None and abs(target_age) <= lim.deadman_timeout
+        # Unchanged joints are exactly the requested ones.
+        assert np.array_equal(out[~cmd.clamped], np.asarray(target)[~cmd.clamped])
+
+
+@settings(max_examples=200, deadline=None)
+@given(q=any_floats)
+def test_guards_never_produce_nan_from_finite_references(q) -> None:
+    ref = MID
+    finite = np.isfinite(q)
+    for out, _ in (clamp_to_limits(q), limit_velocity(q, ref, 0.01), limit_step(q, ref, 0.2)):
+        # NaN in, NaN out for that joint (refuse_non_finite stops it before): finite stays.
+        assert np.isfinite(out[finite]).all()
+    assert (refuse_non_finite(q) is None) == bool(finite.all())

@@ -1,0 +1,398 @@
+"""Segmentation by object-hand distance on synthetic tracks with known truth."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from protocol.messages import SegmentEvent
+from statemachine.segmenter import (
+    Segmenter,
+    SegmenterConfig,
+    SegmentOutput,
+    segment_series,
+    to_segment_event_fields,
+)
+
+DT_NS = 33_333_333  # 30 fps
+A = np.array([0.55, -0.20, 0.02])  # block A on the table (centroid)
+B = np.array([0.55, 0.20, 0.02])  # block B, the target
+ON_B = B + np.array([0.0, 0.0, 0.04])  # A pressed onto B
+HOME = np.array([0.30, -0.30, 0.30])  # the teacher's hand at rest
+GRIP = np.array([0.0, 0.0, 0.03])  # hand joint sits 3 cm above the block's centroid
+TOL = 3  # frames
+
+
+def _lerp(p: np.ndarray, q: np.ndarray, n: int, smooth: bool = False) -> np.ndarray:
+    """n points from p (exclusive) to q (inclusive)."""
+    s = np.arange(1, n + 1) / n
+    if smooth:  # minimum-jerk profile: slow start and stop, as people move
+        s = 10 * s**3 - 15 * s**4 + 6 * s**5
+    return p + s[:, None] * (q - p)
+
+
+@dataclass
+class Track:
+    hands: list[np.ndarray] = field(default_factory=list)
+    objects: list[np.ndarray] = field(default_factory=list)
+    grasps: list[int] = field(default_factory=list)  # true first frame within grasp distance
+    ends: list[int] = field(default_factory=list)  # true place / let-go frame
+    end_reasons: list[str] = field(default_factory=list)
+
+    def add(self, hands: np.ndarray, objects: np.ndarray) -> None:
+        self.hands.extend(hands)
+        self.objects.extend(objects)
+
+    @property
+    def n(self) -> int:
+        return len(self.hands)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        stamps = np.arange(self.n, dtype=np.int64) * DT_NS + 1_000_000_000
+        return stamps, np.array(self.hands), np.array(self.objects)
+
+
+def demo(tr: Track, start: np.ndarray, *, let_go_at: np.ndarray | None = None,
+         dwell: int = 12, reach: int = 15, carry: int = 40) -> np.ndarray:
+    """Append one demonstration: rest, reach, close, carry, put down, retreat.
+
+    The block ends on B (placed), or at ``let_go_at`` (released away from B). The
+    truth frames are computed from the noise-free tracks. Returns where the block ends.
+    """
+    begin = tr.n
+    hand0 = tr.hands[-1] if tr.hands else HOME
+    obj = start.copy()
+    rest = 20
+    tr.add(np.repeat(hand0[None], rest, 0), np.repeat(obj[None], rest, 0))
+    # reach: the hand closes in on the block
+    h = _lerp(hand0, obj + GRIP, reach, smooth=True)
+    tr.add(h, np.repeat(obj[None], reach, 0))
+    # close the fingers: nothing moves for a moment
+    tr.add(np.repeat((obj + GRIP)[None], 8, 0), np.repeat(obj[None], 8, 0))
+    dest = ON_B if let_go_at is None else let_go_at
+    above = dest + np.array([0.0, 0.0, 0.08])
+    o = np.vstack([_lerp(obj, obj + [0, 0, 0.10], 8, smooth=True),
+                   _lerp(obj + [0, 0, 0.10], above, carry, smooth=True),
+                   _lerp(above, dest, 8)])  # press down, stops at contact
+    tr.add(o + GRIP, o)
+    contact = tr.n - 1
+    # hold it there, then take the hand away; the block stays
+    tr.add(np.repeat((dest + GRIP)[None], dwell, 0), np.repeat(dest[None], dwell, 0))
+    away = _lerp(dest + GRIP, HOME, 20, smooth=True)
+    tr.add(away, np.repeat(dest[None], 20, 0))
+    tr.add(np.repeat(HOME[None], 20, 0), np.repeat(dest[None], 20, 0))
+
+    hands, objects = np.array(tr.hands), np.array(tr.objects)
+    d = np.linalg.norm(hands - objects, axis=1)
+    near = np.flatnonzero(d[begin:] < 0.08) + begin
+    tr.grasps.append(int(near[0]))
+    if let_go_at is None:
+        tr.ends.append(contact)
+        tr.end_reasons.append("placed")
+    else:
+        tr.ends.append(int(near[-1]))  # last frame the hand was at the block
+        tr.end_reasons.append("released")
+    return dest
+
+
+def noisy(tr: Track, seed: int, hand_sigma: float = 0.01, obj_sigma: float = 0.0015,
+          drop: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Kinect-like noise (hand ~1 cm, colour-tracked block ~1.5 mm) and dropouts."""
+    rng = np.random.default_rng(seed)
+    stamps, hands, objects = tr.arrays()
+    hands = hands + rng.normal(0, hand_sigma, hands.shape)
+    objects = objects + rng.normal(0, obj_sigma, objects.shape)
+    if drop:
+        hands[rng.random(len(hands)) < drop] = np.nan
+        objects[rng.random(len(objects)) < drop] = np.nan
+    return stamps, hands, objects
+
+
+def check(outs: list[SegmentOutput], tr: Track, tol: int = TOL) -> None:
+    """Exactly one start and one end per demonstration, each near the truth."""
+    kinds = [o.kind for o in outs]
+    assert kinds == ["start", "end"] * len(tr.grasps), [(o.kind, o.index, o.reason) for o in outs]
+    for k, (s, e) in enumerate(zip(outs[::2], outs[1::2], strict=True)):
+        assert abs(s.index - tr.grasps[k]) <= tol, (k, s.index, tr.grasps[k])
+        assert abs(e.index - tr.ends[k]) <= tol, (k, e.index, tr.ends[k], e.reason)
+        assert e.reason == tr.end_reasons[k]
+        assert s.reason == "grasp"
+        assert e.start_stamp_ns == s.stamp_ns
+        assert s.detected_index >= s.index and e.detected_index >= e.index
+
+
+def three_demos() -> Track:
+    tr = Track()
+    for _ in range(3):
+        demo(tr, A)
+    return tr
+
+
+# --------------------------------------------------------------------------- clean tracks
+
+
+def test_clean_three_demos_exact() -> None:
+    tr = three_demos()
+    stamps, hands, objects = tr.arrays()
+    outs = segment_series(stamps, hands, objects, B)
+    check(outs, tr, tol=1)
+    s = outs[0]
+    assert s.stamp_ns == stamps[s.index]  # the stamp is the frame's own stamp
+    assert outs[1].stamp_ns == stamps[outs[1].index]
+
+
+def test_start_is_stamped_at_the_grasp_not_at_the_move() -> None:
+    tr = Track()
+    demo(tr, A)
+    stamps, hands, objects = tr.arrays()
+    start = segment_series(stamps, hands, objects, B)[0]
+    moved = int(np.flatnonzero(np.linalg.norm(objects - A, axis=1) > 0.02)[0])
+    assert start.index == tr.grasps[0]
+    assert start.detected_index == moved  # known only once the block moved
+
+
+def test_let_go_away_from_target_is_released() -> None:
+    tr = Track()
+    demo(tr, A, let_go_at=np.array([0.40, 0.0, 0.02]))  # put down 20+ cm from B
+    stamps, hands, objects = tr.arrays()
+    outs = segment_series(stamps, hands, objects, B)
+    check(outs, tr)
+    assert outs[1].reason == "released"
+
+
+def test_quick_let_go_on_target_still_counts_as_placed() -> None:
+    tr = Track()
+    demo(tr, A, dwell=0)  # hand leaves the moment the block touches B
+    stamps, hands, objects = tr.arrays()
+    outs = segment_series(stamps, hands, objects, B)
+    check(outs, tr)
+
+
+def test_outputs_carry_the_thresholds_used() -> None:
+    cfg = SegmenterConfig(grasp_distance_m=0.07, still_frames=8)
+    tr = Track()
+    demo(tr, A)
+    outs = segment_series(*tr.arrays(), B, cfg)
+    assert len(outs) == 2
+    for o in outs:
+        assert o.thresholds == cfg.thresholds()
+        assert o.thresholds["grasp_distance_m"] == 0.07 and o.thresholds["still_frames"] == 8.0
+
+
+def test_segment_event_fields_build_a_valid_message() -> None:
+    tr = Track()
+    demo(tr, A)
+    start, end = segment_series(*tr.arrays(), B)
+    msg = SegmentEvent(demo_id="d1", **to_segment_event_fields(end))  # type: ignore[arg-type]
+    assert msg.event == "end" and msg.reason == "placed"
+    assert msg.start_stamp_ns == start.stamp_ns and msg.end_stamp_ns == end.stamp_ns
+    assert msg.thresholds["release_distance_m"] == 0.15
+    first = SegmentEvent(demo_id="d1", **to_segment_event_fields(start))  # type: ignore[arg-type]
+    assert first.end_stamp_ns == 0
+
+
+# --------------------------------------------------------------------------- noise and dropouts
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_noise_gives_no_extra_events(seed: int) -> None:
+    tr = three_demos()
+    outs = segment_series(*noisy(tr, seed), B)
+    check(outs, tr)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_dropped_detections_give_no_extra_events(seed: int) -> None:
+    tr = three_demos()
+    stamps, hands, objects = noisy(tr, 100 + seed, drop=0.10)
+    # and a burst exactly as long as tolerated, in the middle of the first carry
+    # (its neighbours present, or random drops would lengthen it)
+    mid = (tr.grasps[0] + tr.ends[0]) // 2
+    k = SegmenterConfig().max_missing_frames
+    _, clean_h, clean_o = noisy(tr, 100 + seed)
+    for i in (mid - 1, mid + k):
+        hands[i], objects[i] = clean_h[i], clean_o[i]
+    objects[mid:mid + k] = np.nan
+    outs = segment_series(stamps, hands, objects, B)
+    check(outs, tr)
+
+
+@settings(max_examples=25, deadline=None, database=None)
+@given(seed=st.integers(0, 2**31 - 1), reach=st.integers(8, 25), carry=st.integers(25, 60),
+       dwell=st.integers(0, 20), hand_sigma=st.floats(0.0, 0.012))
+def test_property_one_start_one_end_per_demo(seed: int, reach: int, carry: int, dwell: int,
+                                             hand_sigma: float) -> None:
+    tr = Track()
+    for _ in range(2):
+        demo(tr, A, reach=reach, carry=carry, dwell=dwell)
+    stamps, hands, objects = noisy(tr, seed, hand_sigma=hand_sigma, drop=0.05)
+    # Dropouts anywhere except right at the true grasp/place frames: a moment
+    # nobody observed cannot be found (test_start_after_missing_frames covers it).
+    _, clean_h, clean_o = noisy(tr, seed, hand_sigma=hand_sigma)
+    for f in tr.grasps + tr.ends:
+        hands[f - 1:f + 2], objects[f - 1:f + 2] = clean_h[f - 1:f + 2], clean_o[f - 1:f + 2]
+    check(segment_series(stamps, hands, objects, B), tr)
+
+
+def test_start_after_missing_frames_is_the_first_seen_near_frame() -> None:
+    tr = Track()
+    demo(tr, A)
+    stamps, hands, objects = tr.arrays()
+    g = tr.grasps[0]
+    hands[g:g + 4] = np.nan  # the arrival at the block was not seen
+    start = segment_series(stamps, hands, objects, B)[0]
+    assert start.index == g + 4
+
+
+def test_pausing_above_the_target_is_not_a_place() -> None:
+    tr = Track()
+    demo(tr, A, carry=60)  # slow carry: the block hovers above B before the press
+    stamps, hands, objects = tr.arrays()
+    check(segment_series(stamps, hands, objects, B), tr)
+    # with no height limit the hover would end the demo early
+    loose = SegmenterConfig(place_height_m=1.0)
+    end = segment_series(stamps, hands, objects, B, loose)[1]
+    assert end.index < tr.ends[0] - TOL
+
+
+def test_a_skeleton_glitch_is_not_a_let_go() -> None:
+    tr = Track()
+    demo(tr, A)
+    stamps, hands, objects = tr.arrays()
+    mid = (tr.grasps[0] + tr.ends[0]) // 2
+    hands[mid] += [0.0, 0.0, 0.5]  # one wild frame, 50 cm off
+    hands[mid + 1] += [0.0, 0.0, 0.5]  # and another
+    outs = segment_series(stamps, hands, objects, B)
+    check(outs, tr)
+
+
+def test_long_loss_of_tracking_aborts_and_the_next_demo_still_works() -> None:
+    tr = Track()
+    demo(tr, A)
+    demo(tr, A)
+    stamps, hands, objects = tr.arrays()
+    mid = (tr.grasps[0] + tr.ends[0]) // 2
+    k = SegmenterConfig().max_missing_frames
+    objects[mid:mid + k + 1] = np.nan  # one frame longer than tolerated
+    outs = segment_series(stamps, hands, objects, B)
+    assert [o.kind for o in outs] == ["start", "abort", "start", "end"]
+    abort = outs[1]
+    assert abort.reason == "lost_tracking"
+    assert abort.index == mid - 1  # the last frame with both detections
+    assert abs(outs[2].index - tr.grasps[1]) <= TOL
+
+
+def test_hand_hovering_without_moving_the_object_starts_nothing() -> None:
+    n = 200
+    hands = np.repeat((A + [0.0, 0.0, 0.04])[None], n, 0)
+    objects = np.repeat(A[None], n, 0)
+    outs = segment_series(np.arange(n) * DT_NS, hands, objects, B)
+    assert outs == []
+
+
+def test_object_moving_without_the_hand_starts_nothing() -> None:
+    n = 120
+    hands = np.repeat(HOME[None], n, 0)
+    objects = np.vstack([np.repeat(A[None], 40, 0), _lerp(A, B, 40), np.repeat(B[None], 40, 0)])
+    assert segment_series(np.arange(n) * DT_NS, hands, objects, B) == []
+
+
+def test_hand_staying_on_the_placed_block_does_not_start_again() -> None:
+    tr = Track()
+    demo(tr, A, dwell=90)  # hand rests on the block for 3 s after placing
+    stamps, hands, objects = tr.arrays()
+    # and wiggles the block a little while resting there
+    objects[tr.ends[0] + 40:tr.ends[0] + 60] += [0.03, 0.0, 0.0]
+    outs = segment_series(stamps, hands, objects, B)
+    assert [o.kind for o in outs] == ["start", "end"]
+
+
+def test_consecutive_run_is_required() -> None:
+    # The thesis' counter never resets: five scattered close frames would start a demo.
+    cfg = SegmenterConfig()
+    seg = Segmenter(cfg)
+    outs = []
+    for i in range(60):
+        near = i % 3 == 0
+        hand = A + ([0, 0, 0.03] if near else [0, 0, 0.3])
+        obj = A + [0.0, 0.0, 0.0 if i < 30 else 0.05]
+        outs += seg.update(i * DT_NS, hand, obj, B)
+    assert outs == []
+
+
+# --------------------------------------------------------------------------- streaming API
+
+
+def test_streaming_equals_batch_and_none_means_missing() -> None:
+    tr = three_demos()
+    stamps, hands, objects = noisy(tr, 7, drop=0.08)
+    seg = Segmenter()
+    stream = []
+    for t, h, o in zip(stamps, hands, objects, strict=True):
+        hh = None if np.isnan(h).any() else h
+        oo = None if np.isnan(o).any() else o
+        stream += seg.update(int(t), hh, oo, B)
+    assert stream == segment_series(stamps, hands, objects, B)
+
+
+def test_target_is_remembered_when_missing() -> None:
+    tr = Track()
+    demo(tr, A)
+    stamps, hands, objects = tr.arrays()
+    targets = np.repeat(B[None], tr.n, 0)
+    targets[tr.grasps[0]:] = np.nan  # B hidden by the arm for the whole carry
+    check(segment_series(stamps, hands, objects, targets), tr)
+
+
+def test_without_a_target_only_a_let_go_ends_the_demo() -> None:
+    tr = Track()
+    demo(tr, A)
+    outs = segment_series(*tr.arrays(), None)
+    assert [o.kind for o in outs] == ["start", "end"]
+    assert outs[1].reason == "released"
+
+
+def test_time_going_backwards_is_dropped() -> None:
+    seg = Segmenter()
+    seg.update(1000, HOME, A, B)
+    assert seg.update(500, HOME, A, B) == []
+    assert seg.frames_out_of_order == 1
+
+
+def test_reset_forgets_a_demo_in_progress() -> None:
+    tr = Track()
+    demo(tr, A)
+    stamps, hands, objects = tr.arrays()
+    seg = Segmenter()
+    cut = (tr.grasps[0] + tr.ends[0]) // 2
+    outs = []
+    for i in range(cut):
+        outs += seg.update(int(stamps[i]), hands[i], objects[i], B)
+    assert [o.kind for o in outs] == ["start"] and seg.recording
+    seg.reset()
+    assert not seg.recording and seg.phase == "idle"
+
+
+def test_bad_shapes_are_rejected() -> None:
+    seg = Segmenter()
+    with pytest.raises(ValueError, match="hand_pos"):
+        seg.update(0, [0.0, 0.0], A, B)
+    with pytest.raises(ValueError, match="objects"):
+        segment_series(np.arange(3), np.zeros((3, 3)), np.zeros((2, 3)), B)
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"grasp_distance_m": 0.0},
+    {"grasp_distance_m": float("nan")},
+    {"grasp_frames": 0},
+    {"still_frames": 2.5},
+    {"max_missing_frames": -1},
+    {"release_distance_m": 0.05},  # not larger than the grasp distance
+])
+def test_config_is_validated(kwargs: dict) -> None:
+    with pytest.raises(ValueError):
+        SegmenterConfig(**kwargs)
