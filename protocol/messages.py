@@ -158,10 +158,13 @@ class ObjectDetection(msgspec.Struct, kw_only=True):
 
 
 class ObjectDetections(Message):
-    """All objects one camera saw in one frame."""
+    """All objects one camera saw in one frame, with that camera's pose in the base frame
+    (optical convention), so skeleton points from the same sensor can be put in the base frame."""
 
     camera: str
     objects: list[ObjectDetection] = msgspec.field(default_factory=list)
+    camera_position: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    camera_orientation: list[float] = msgspec.field(default_factory=lambda: [1.0, 0.0, 0.0, 0.0])
 
 
 # --------------------------------------------------------------------------- robot commands

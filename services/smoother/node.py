@@ -1,0 +1,57 @@
+"""Smoother node: raw skeleton frames in, Holt-smoothed frames out."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from protocol.arrays import NDArray
+from protocol.messages import Header, SkeletonFrame
+from services.runtime import Node, NodeConfig
+from services.smoother.holt import DEFAULT_ALPHA, DEFAULT_GAMMA, DEFAULT_MAX_GAP, HoltFilter
+
+
+@dataclass
+class SmootherConfig(NodeConfig):
+    alpha: float = DEFAULT_ALPHA  # level smoothing factor (thesis eq. 4.11), all joints
+    gamma: float = DEFAULT_GAMMA  # trend smoothing factor (thesis eq. 4.12), all joints
+    max_gap_s: float = DEFAULT_MAX_GAP  # a joint unseen this long restarts its filter
+    forecast_steps: float = 0.0  # publish S_t + k b_t (latency compensation); 0 = S_t
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("alpha", "gamma"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in (0, 1]")
+        if self.max_gap_s <= 0 or self.forecast_steps < 0:
+            raise ValueError("max_gap_s must be positive and forecast_steps >= 0")
+
+
+class SmootherNode(Node):
+    """Turns sensors/skeleton/raw into sensors/skeleton/smoothed (Holt, per joint and axis)."""
+
+    kind = "smoother"
+    Config = SmootherConfig
+    inputs = ("skeleton_raw",)
+    outputs = ("skeleton_smoothed",)
+    config: SmootherConfig
+
+    async def setup(self) -> None:
+        c = self.config
+        self.filter = HoltFilter(alpha=c.alpha, gamma=c.gamma, max_gap=c.max_gap_s)
+        self.out = self.publisher(self.keys.skeleton_smoothed, express=True)
+        # FIFO, not latest: the filter must see every frame or its trend is wrong.
+        self.subscribe(self.keys.skeleton_raw, self.on_frame, delivery="fifo", maxsize=300)
+
+    def on_frame(self, key: str, frame: SkeletonFrame) -> None:
+        states = frame.states.numpy()
+        smoothed = self.filter.update(frame.header.stamp_ns * 1e-9, frame.positions.numpy(), states)
+        if self.config.forecast_steps:
+            smoothed = self.filter.forecast(self.config.forecast_steps)
+        # A joint never measured stays NaN and is published as not tracked.
+        seen = np.all(np.isfinite(smoothed), axis=1)
+        out_states = np.where(seen, states, 0).astype(np.uint8)
+        self.out.put(SkeletonFrame(
+            header=Header(stamp_ns=frame.header.stamp_ns, frame_id=frame.header.frame_id),
+            positions=NDArray.of(smoothed), states=NDArray.of(out_states), body_id=frame.body_id))

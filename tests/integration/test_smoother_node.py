@@ -1,0 +1,42 @@
+"""The smoother node over real Zenoh: raw frames in, smoothed frames out, garbage survived."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+
+from protocol.arrays import NDArray
+from protocol.messages import Header, SkeletonFrame
+from services.runtime import Node
+from services.smoother.holt import holt_series
+from services.smoother.node import SmootherConfig, SmootherNode
+from tests.helpers import running
+
+
+class Probe(Node):
+    kind = "probe"
+
+    async def setup(self) -> None:
+        self.raw = self.publisher(self.keys.skeleton_raw)
+        self.smoothed = self.subscribe(self.keys.skeleton_smoothed, delivery="fifo")
+
+
+async def test_smoother_node_matches_batch_holt(bus) -> None:
+    rng = np.random.default_rng(0)
+    frames = np.cumsum(rng.normal(0, 0.01, (30, 25, 3)), axis=0) + 1.0
+    smoother = SmootherNode(SmootherConfig(alpha=0.3, gamma=0.85), bus)
+    probe = Probe(bus=bus)
+    async with running(smoother, probe):
+        probe.session.put(probe.keys.skeleton_raw, b"\x00garbage")
+        for i, pos in enumerate(frames):
+            probe.raw.put(SkeletonFrame(header=Header(stamp_ns=(i + 1) * 33_333_333),
+                                        positions=NDArray.of(pos),
+                                        states=NDArray.of(np.full(25, 2, np.uint8))))
+        got = []
+        for _ in frames:
+            _, msg = await asyncio.wait_for(probe.smoothed.get(), 3)
+            got.append(msg.positions.numpy())
+        assert smoother.counters.decode_errors[probe.keys.skeleton_raw] == 1
+    expected, _ = holt_series(frames, 0.3, 0.85)
+    np.testing.assert_allclose(np.stack(got), expected, atol=1e-12)
