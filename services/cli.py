@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "services.learner.commands",
     "sim_bridge.commands",
     "services.demo",
+    "services.wiring",
 )
 
 

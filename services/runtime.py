@@ -290,7 +290,24 @@ class Node:
         return time.time_ns()
 
     # ------------------------------------------------------------------ declaring
+    # Keys every node may use without declaring them.
+    _ALWAYS = frozenset({"health", "fault", "alive", "clock"})
+
+    def _check_declared(self, key_expr: str, side: str) -> None:
+        """Refuse a key the node did not declare: the wiring document must stay true."""
+        declared = getattr(self, side)
+        if "*" in declared:
+            return
+        try:
+            spec, _ = self.keys.parse(key_expr.replace("**", "x").replace("*", "x"))
+        except LookupError:
+            raise ValueError(f"{self.kind}: {key_expr!r} is not a registered key") from None
+        if spec.name not in declared and spec.name not in self._ALWAYS:
+            raise ValueError(f"{self.kind} uses {spec.name} ({key_expr}) but does not declare it "
+                             f"in {side}; add it there and regenerate deploy/wiring.toml")
+
     def publisher(self, key: str, *, express: bool = False) -> Publisher:
+        self._check_declared(key, "outputs")
         pub = Publisher(self, key, self.keys.type_of(key), express=express)
         self._publishers.append(pub)
         return pub
@@ -299,6 +316,7 @@ class Node:
                   delivery: Delivery | None = None, maxsize: int = 10_000) -> Inbox:
         """Subscribe to a key (wildcards allowed). Decoded messages go to an inbox; with a
         handler, a task owned by the node calls ``handler(key, msg)`` for each one."""
+        self._check_declared(key_expr, "inputs")
         if delivery is None:
             delivery = delivery_for(self.keys, key_expr)
         inbox: Inbox = LatestInbox() if delivery == "latest" else FifoInbox(maxsize)

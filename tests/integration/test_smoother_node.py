@@ -16,6 +16,8 @@ from tests.helpers import running
 
 class Probe(Node):
     kind = "probe"
+    inputs = ("skeleton_smoothed",)
+    outputs = ("skeleton_raw",)
 
     async def setup(self) -> None:
         self.raw = self.publisher(self.keys.skeleton_raw)

@@ -1,0 +1,141 @@
+"""MCAP record and replay over real Zenoh: equal messages back, Foxglove-readable channels,
+and a recorder killed with SIGKILL leaves a file that reads back."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+from mcap.reader import make_reader
+
+from protocol.arrays import NDArray
+from protocol.messages import CameraFrame, SkeletonFrame, TaskCommand
+from services.recorder.mcap_io import read_recording
+from services.recorder.node import RecorderConfig, RecorderNode, ReplayConfig, ReplayNode
+from services.runtime import Node
+from tests.helpers import running
+
+
+class Source(Node):
+    kind = "source"
+    outputs = ("task_cmd", "skeleton_raw", "camera_rgb")
+
+    async def setup(self) -> None:
+        self.cmd = self.publisher(self.keys.task_cmd)
+        self.skel = self.publisher(self.keys.skeleton_raw)
+        self.rgb = self.publisher(self.keys.camera("head_camera", "rgb"))
+
+
+class Sink(Node):
+    kind = "sink"
+    inputs = ("task_cmd", "skeleton_raw", "camera_rgb")
+
+    async def setup(self) -> None:
+        self.got: list[tuple[str, object]] = []
+        for key in (self.keys.task_cmd, self.keys.skeleton_raw, self.keys.camera("head_camera", "rgb")):
+            self.subscribe(key, lambda k, m: self.got.append((k, m)), delivery="fifo")
+
+
+def _messages() -> list[tuple[str, object]]:
+    rng = np.random.default_rng(1)
+    out = []
+    for i in range(5):
+        out.append(("cmd", TaskCommand(command="teach", skill=f"s{i}")))
+        out.append(("skel", SkeletonFrame(positions=NDArray.of(rng.normal(size=(25, 3))),
+                                          states=NDArray.of(np.full(25, 2, np.uint8)))))
+    img = rng.integers(0, 255, (4, 6, 3), dtype=np.uint8)
+    out.append(("rgb", CameraFrame(camera="head_camera", width=6, height=4, encoding="rgb8", step=18,
+                                   data=img.tobytes(), fx=1.0, fy=1.0, cx=2.5, cy=1.5)))
+    return out
+
+
+async def test_record_then_replay_gives_equal_messages(bus, tmp_path) -> None:
+    path = tmp_path / "s.mcap"
+    recorder = RecorderNode(RecorderConfig(output=str(path)), bus)
+    source = Source(bus=bus)
+    outgoing = _messages()
+    async with running(recorder, source):
+        for kind, msg in outgoing:
+            getattr(source, kind).put(msg)  # stamps the header in place
+            await asyncio.sleep(0.01)
+        await asyncio.sleep(0.5)
+    recorded = [r for r in read_recording(path) if "/health/" not in r.key]
+    assert len(recorded) == 11
+    sent = [m for _, m in outgoing]
+    assert all(m.header.seq > 0 and m.header.source == "source" for m in sent)
+    assert [r.message for r in recorded] == sent  # headers (seq, stamps) included
+
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    channels = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
+    assert channels["lfd/baxter/task/cmd"].name == "lfd.TaskCommand"
+    assert channels["lfd/baxter/sensors/camera/head_camera/rgb"].name == "foxglove.RawImage"
+    schema = json.loads(channels["lfd/baxter/task/cmd"].data)
+    assert "command" in schema["$defs"]["TaskCommand"]["properties"]
+
+    replay = ReplayNode(ReplayConfig(input=str(path), fast=True), bus)
+    sink = Sink(bus=bus)
+    async with running(sink):
+        code = await replay.run(install_signals=False)
+        await asyncio.sleep(0.3)
+    assert code == 0
+    # Order holds per key (each key has its own subscriber); compare key by key.
+    for key in {r.key for r in recorded}:
+        assert [m for k, m in sink.got if k == key] == [r.message for r in recorded if r.key == key]
+    assert len(sink.got) == len(sent)
+
+
+async def test_replay_keeps_relative_timing(bus, tmp_path) -> None:
+    path = tmp_path / "t.mcap"
+    recorder = RecorderNode(RecorderConfig(output=str(path), keys="lfd/baxter/task/**"), bus)
+    source = Source(bus=bus)
+    async with running(recorder, source):
+        for i in range(3):
+            source.cmd.put(TaskCommand(command="teach", skill=str(i)))
+            await asyncio.sleep(0.4)
+    sink = Sink(bus=bus)
+    arrivals = []
+    async with running(sink):
+        sink.got = _Stamping(arrivals)  # type: ignore[assignment]
+        await ReplayNode(ReplayConfig(input=str(path), speed=2.0), bus).run(install_signals=False)
+        await asyncio.sleep(0.2)
+    gaps = np.diff(arrivals)
+    assert len(arrivals) == 3
+    np.testing.assert_allclose(gaps, 0.2, atol=0.08)  # 0.4 s apart recorded, at speed 2
+
+
+class _Stamping(list):
+    def __init__(self, sink: list[float]) -> None:
+        super().__init__()
+        self.sink = sink
+
+    def append(self, item) -> None:
+        self.sink.append(time.monotonic())
+
+
+def test_sigkilled_recorder_leaves_readable_file(port, tmp_path) -> None:
+    path = tmp_path / "k.mcap"
+    rec = subprocess.Popen([sys.executable, "-m", "services.cli", "run", "recorder", "--port", str(port),
+                            "--output", str(path)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    pub = None
+    try:
+        time.sleep(2.5)
+        pub = subprocess.Popen([sys.executable, "-m", "services.cli", "pub", "task/cmd", "TaskCommand",
+                                '{"command": "teach"}', "--port", str(port), "--repeat", "50"])
+        pub.wait(20)
+        time.sleep(2.2)  # > one flush period after the last message
+        os.kill(rec.pid, signal.SIGKILL)
+        rec.wait(5)
+    finally:
+        for p in (rec, pub):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+    commands = [r for r in read_recording(path) if r.key.endswith("task/cmd")]
+    assert len(commands) == 50, f"read back {len(commands)} of 50 after SIGKILL"

@@ -1,0 +1,60 @@
+"""`lfd up`: nodes as child processes, restarted with back-off after a crash, all stopped on SIGTERM."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from services.supervisor import RestartPolicy
+
+
+def _nodes(port: int) -> dict[str, dict]:
+    out = subprocess.run([sys.executable, "-m", "services.cli", "nodes", "--json", "--port", str(port),
+                          "--wait", "1.2"], capture_output=True, text=True, timeout=20)
+    return {r["node"]: r for r in json.loads(out.stdout or "[]") if r["alive"]}
+
+
+def _wait_for(port: int, pred, timeout: float) -> dict[str, dict]:
+    deadline = time.monotonic() + timeout
+    rows: dict[str, dict] = {}
+    while time.monotonic() < deadline:
+        rows = _nodes(port)
+        if pred(rows):
+            return rows
+    return rows
+
+
+def test_up_restarts_a_killed_node_and_stops_all(port, tmp_path) -> None:
+    sup = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--nodes", "smoother,recorder",
+                            "--port", str(port), "--log-dir", str(tmp_path / "logs")],
+                           cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        rows = _wait_for(port, lambda r: {"smoother", "recorder"} <= set(r) and all(
+            r[n]["pid"] for n in ("smoother", "recorder")), 30)
+        assert {"smoother", "recorder"} <= set(rows), rows
+        old_pid = rows["smoother"]["pid"]
+        os.kill(old_pid, signal.SIGKILL)
+        killed = time.monotonic()
+        rows = _wait_for(port, lambda r: r.get("smoother", {}).get("pid") not in (None, "", old_pid), 30)
+        restarted_after = time.monotonic() - killed
+        assert rows["smoother"]["pid"] != old_pid
+        print(f"smoother back (new pid) {restarted_after:.1f} s after SIGKILL")
+        assert (tmp_path / "logs" / "smoother.log").exists()
+    finally:
+        sup.send_signal(signal.SIGTERM)
+        sup.wait(20)
+    rows = _nodes(port)
+    assert not rows, f"nodes still alive after the supervisor stopped: {rows}"
+
+
+def test_restart_policy_validation() -> None:
+    import pytest
+
+    with pytest.raises(ValueError):
+        RestartPolicy(backoff_initial_s=0)
+    with pytest.raises(ValueError):
+        RestartPolicy(backoff_initial_s=5, backoff_max_s=1)
