@@ -17,7 +17,6 @@ import asyncio
 import json
 import multiprocessing as mp
 import os
-import socket
 import sys
 import threading
 import time
@@ -29,15 +28,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from protocol import codec  # noqa: E402
 from protocol.messages import CameraFrame, Message, TaskCommand, TaskStatus  # noqa: E402
-from services.runtime import BusConfig, Node, open_session, zenoh_config  # noqa: E402
+from services.runtime import BusConfig, Node, free_port, open_session, zenoh_config  # noqa: E402
 
 SIZES = {"64 B": 64, "8 KB": 8 * 1024, "300 KB": 300 * 1024}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def ping_message(size: int) -> tuple[Message, str, str]:

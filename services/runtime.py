@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import inspect
 import json
 import logging
 import os
@@ -75,6 +76,13 @@ def zenoh_config(bus: BusConfig, listen: list[str] | None = None,
         conf.insert_json5("transport/auth/usrpwd/user", json.dumps(bus.user))
         conf.insert_json5("transport/auth/usrpwd/password", json.dumps(bus.password))
     return conf
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nobody listens on right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def anchor_is_up(port: int, host: str = "127.0.0.1") -> bool:
@@ -314,13 +322,25 @@ class Node:
 
     def subscribe(self, key_expr: str, handler: Handler | None = None,
                   delivery: Delivery | None = None, maxsize: int = 10_000) -> Inbox:
-        """Subscribe to a key (wildcards allowed). Decoded messages go to an inbox; with a
-        handler, a task owned by the node calls ``handler(key, msg)`` for each one."""
+        """Subscribe to a key (wildcards allowed). Without a handler, decoded messages go to
+        the returned inbox (``await inbox.get()``). With a handler, ``handler(key, msg)`` is
+        called on the loop for each message: a plain function straight from the loop's
+        callback queue (one wake-up per message, FIFO order kept; latest-value delivery
+        coalesces a burst into one call per key), a coroutine function from a task the node
+        owns. Either way the inbox is only fed when there is no handler."""
         self._check_declared(key_expr, "inputs")
         if delivery is None:
             delivery = delivery_for(self.keys, key_expr)
         inbox: Inbox = LatestInbox() if delivery == "latest" else FifoInbox(maxsize)
         loop = self.loop
+        via_inbox = handler is None or inspect.iscoroutinefunction(handler)
+        if via_inbox:
+            deliver: Callable[[str, Message], None] = inbox.put
+        elif delivery == "fifo":
+            def deliver(key: str, msg: Message) -> None:
+                self._call(handler, key, msg)
+        else:
+            deliver = self._coalescing(handler)
 
         def on_sample(sample: zenoh.Sample) -> None:
             # Runs on a Zenoh thread: decode here, hand over to the loop.
@@ -335,12 +355,37 @@ class Node:
                 self.counters.bad_payload(key, str(err))
                 return
             with contextlib.suppress(RuntimeError):  # loop closed during shutdown
-                loop.call_soon_threadsafe(inbox.put, key, msg)
+                loop.call_soon_threadsafe(deliver, key, msg)
 
         self._declared.append(self.session.declare_subscriber(key_expr, on_sample))
-        if handler is not None:
+        if handler is not None and via_inbox:
             self.spawn(self._dispatch(inbox, handler), name=f"dispatch {key_expr}")
         return inbox
+
+    def _call(self, handler: Handler, key: str, msg: Message) -> None:
+        try:
+            handler(key, msg)
+        except Exception as err:  # a handler bug must not kill the node; say it loudly
+            self.counters.last_error = f"handler for {key}: {err!r}"
+            self.log.exception("handler for %s failed", key)
+
+    def _coalescing(self, handler: Handler) -> Callable[[str, Message], None]:
+        """Latest-value delivery to a plain handler: messages arriving while a call is
+        pending replace the pending one (per key)."""
+        pending: dict[str, Message] = {}
+
+        def flush() -> None:
+            items = list(pending.items())
+            pending.clear()
+            for key, msg in items:
+                self._call(handler, key, msg)
+
+        def deliver(key: str, msg: Message) -> None:
+            if not pending:
+                self.loop.call_soon(flush)
+            pending[key] = msg
+
+        return deliver
 
     def subscribe_raw(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:
         """Raw payloads, called on a Zenoh thread (for tools such as the recorder)."""

@@ -50,7 +50,7 @@ class RestartPolicy:
             raise ValueError("max_restarts must be >= 0")
 
 
-class _Child:
+class ChildProcess:
     def __init__(self, spec: ChildSpec, command: list[str], log_dir: Path | None) -> None:
         self.spec = spec
         self.command = command
@@ -74,6 +74,31 @@ class _Child:
         self.started = time.monotonic()
         log.info("started %s (pid %d)", self.spec.label, self.proc.pid)
 
+    def running(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def signal_stop(self) -> None:
+        """SIGTERM to the child's process group (it shuts down cleanly)."""
+        if self.running():
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.proc.pid, signal.SIGTERM)  # type: ignore[union-attr]
+
+    def wait_stopped(self, deadline: float) -> None:
+        """Wait until ``deadline`` (monotonic), then SIGKILL what is left."""
+        if self.proc is None:
+            return
+        try:
+            self.proc.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            log.warning("%s did not stop in time; killing it", self.spec.label)
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait()
+
+    def stop(self, grace_s: float = 5.0) -> None:
+        self.signal_stop()
+        self.wait_stopped(time.monotonic() + grace_s)
+
 
 def run_command(spec: ChildSpec, common: list[str]) -> list[str]:
     cmd = [sys.executable, "-m", "services.cli", "run", spec.node, *common, *spec.args]
@@ -89,7 +114,7 @@ class Supervisor:
                  bus: BusConfig | None = None, policy: RestartPolicy | None = None,
                  log_dir: Path | None = None, hold_anchor: bool = True) -> None:
         self.policy = policy or RestartPolicy()
-        self.children = [_Child(s, run_command(s, common_args or []), log_dir) for s in specs]
+        self.children = [ChildProcess(s, run_command(s, common_args or []), log_dir) for s in specs]
         self.bus = bus or BusConfig()
         self.hold_anchor = hold_anchor
         self._stopping = False
@@ -145,17 +170,13 @@ class Supervisor:
                         child.spec.label, code, ran, child.restarts, child.delay)
 
     def _stop_all(self, grace_s: float = 5.0) -> None:
-        live = [c for c in self.children if c.proc is not None and c.proc.poll() is None]
-        for child in live:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(child.proc.pid, signal.SIGTERM)  # type: ignore[union-attr]
-        deadline = time.monotonic() + grace_s
-        for child in live:
-            assert child.proc is not None
-            try:
-                child.proc.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                log.warning("%s did not stop in %.0f s; killing it", child.spec.label, grace_s)
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(child.proc.pid, signal.SIGKILL)
-                child.proc.wait()
+        stop_all(self.children, grace_s)
+
+
+def stop_all(children: list[ChildProcess], grace_s: float = 5.0) -> None:
+    """Stop children together: SIGTERM to all, then wait, then SIGKILL stragglers."""
+    for child in children:
+        child.signal_stop()
+    deadline = time.monotonic() + grace_s
+    for child in children:
+        child.wait_stopped(deadline)

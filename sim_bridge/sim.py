@@ -770,3 +770,17 @@ def _quat_z_to(direction: np.ndarray) -> np.ndarray:
     axis = np.cross(z, a)
     q = np.array([1.0 + c, *axis])
     return q / np.linalg.norm(q)
+
+
+SEATED_DZ = 0.025  # m: A's centre over B's centre when seated (one 25 mm brick body)
+SEATED_TOLERANCE = 0.002  # m: height and x-y tolerance of "seated" (studs have 1 mm clearance)
+
+
+def seated(a_position: Sequence[float], b_position: Sequence[float],
+           tolerance: float = SEATED_TOLERANCE) -> tuple[bool, float, float]:
+    """Whether A sits on B's studs: (seated, height of A over B minus the seated height,
+    x-y offset), all from ground-truth positions in one frame."""
+    a, b = np.asarray(a_position, dtype=float), np.asarray(b_position, dtype=float)
+    dz = float(a[2] - b[2] - SEATED_DZ)
+    dxy = float(np.linalg.norm(a[:2] - b[:2]))
+    return abs(dz) <= tolerance and dxy <= tolerance + 0.001, dz, dxy

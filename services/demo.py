@@ -1,0 +1,339 @@
+"""`lfd demo`: the whole mission on one machine, no configuration.
+
+Teach N demonstrations (synthetic teacher, scene_teach), learn the skill (GMM/GMR), then
+reproduce it on the assembly table (scene_assembly): pick A, carry it along the learned
+trajectory, align above B, press it on under a force guard. Every node runs as its own
+process on Zenoh in peer mode on loopback; this command only starts them, sends task
+commands, watches `task/status` and writes the results.
+
+Teaching and reproduction use two scenes: the teacher's side of the table (person,
+their own blocks) and the robot's assembly table. The simulator bridge is restarted
+between the two; every other node keeps running, so what was learned crosses over
+through the bus and the learner's store, as it would between two sessions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import queue
+import shutil
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from protocol import codec
+from protocol import messages as m
+from protocol.keys import Keys
+from services.runtime import DEFAULT_PORT, BusConfig, anchor_is_up, free_port, open_session
+from services.supervisor import ChildProcess, ChildSpec, run_command, stop_all
+
+
+@dataclass
+class DemoOptions:
+    out: Path
+    demos: int = 3
+    seed: int = 1
+    fast: bool = False
+    port: int = DEFAULT_PORT
+    timeout_s: float = 600.0
+    video: bool = True
+    nodes_log: Path = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.nodes_log = self.out / "logs"
+
+
+class Watcher:
+    """Listens to the bus for what the demo reports: status, forces, truth, liveliness."""
+
+    def __init__(self, bus: BusConfig) -> None:
+        self.keys = Keys(bus.robot)
+        self.session = open_session(bus, take_anchor=False)
+        self.status: queue.Queue[m.TaskStatus] = queue.Queue()
+        self.lock = threading.Lock()
+        self.last_truth: m.SimTruth | None = None
+        self.force_log: list[tuple[float, str, float]] = []  # (t, state, |force z|)
+        self.state = ""
+        self.alive: set[str] = set()
+        k = self.keys
+        self._subs = [
+            self.session.declare_subscriber(k.task_status, self._on(m.TaskStatus, self._status)),
+            self.session.declare_subscriber(k.truth, self._on(m.SimTruth, self._truth)),
+            self.session.declare_subscriber(k.endpoint("right"), self._on(m.EndpointState, self._force)),
+            self.session.liveliness().declare_subscriber(k.pattern("alive"), self._live, history=True),
+        ]
+        self.pub_cmd = self.session.declare_publisher(k.task_cmd)
+
+    def _on(self, cls, fn):
+        def cb(sample) -> None:
+            key = str(sample.key_expr)
+            with contextlib.suppress(codec.DecodeError):
+                fn(codec.decode(sample.payload.to_bytes(), cls, key))
+        return cb
+
+    def _status(self, msg: m.TaskStatus) -> None:
+        if msg.trigger != "heartbeat" and msg.state != self.state or msg.cause:
+            self.status.put(msg)
+        self.state = msg.state
+
+    def _truth(self, msg: m.SimTruth) -> None:
+        with self.lock:
+            self.last_truth = msg
+
+    def _force(self, msg: m.EndpointState) -> None:
+        with self.lock:
+            self.force_log.append((time.monotonic(), self.state, abs(msg.force[2])))
+
+    def _live(self, sample) -> None:
+        import zenoh
+
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self.alive.discard(name)
+            else:
+                self.alive.add(name)
+
+    def wait_alive(self, names: set[str], timeout: float) -> set[str]:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self.lock:
+                missing = names - self.alive
+            if not missing:
+                return set()
+            time.sleep(0.1)
+        return missing
+
+    def command(self, verb: str, **args: str) -> None:
+        msg = m.TaskCommand(command=verb, args=args)  # type: ignore[arg-type]
+        msg.header = m.Header(stamp_ns=time.time_ns(), source="lfd-demo")
+        self.pub_cmd.put(codec.encode(msg))
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        self.pub_cmd.undeclare()
+        self.session.close()
+
+
+class Demo:
+    def __init__(self, opt: DemoOptions) -> None:
+        self.opt = opt
+        self.bus = BusConfig(port=opt.port)
+        self.children: dict[str, ChildProcess] = {}
+        self.t0 = time.monotonic()
+        self.stages: list[dict] = []
+        self.summary: dict = {"success": False, "seated": False, "n_demos": 0}
+
+    # --------------------------------------------------------------- processes
+    def common(self) -> list[str]:
+        return ["--port", str(self.opt.port)]
+
+    def start(self, node: str, *args: str) -> None:
+        spec = ChildSpec(node, list(args))
+        child = ChildProcess(spec, run_command(spec, self.common()), self.opt.nodes_log)
+        child.start()
+        self.children[node] = child
+
+    def stop(self, *nodes: str) -> None:
+        stop_all([self.children.pop(n) for n in nodes if n in self.children])
+
+    def sim_args(self, scene: str) -> list[str]:
+        args = ["--scene", scene, "--seed", str(self.opt.seed)]
+        if self.opt.fast:
+            args += ["--fast", "true"]
+        if self.opt.video and scene == "assembly":
+            args += ["--video-path", str(self.opt.out / "reproduction.mp4")]
+        return args
+
+    def progress(self, text: str) -> None:
+        print(f"[{time.monotonic() - self.t0:6.1f}s] {text}", flush=True)
+
+    # --------------------------------------------------------------- run
+    def run(self) -> int:
+        opt = self.opt
+        data = opt.out / "data"
+        if data.exists():
+            shutil.rmtree(data)  # a demo run starts from nothing learned
+        opt.out.mkdir(parents=True, exist_ok=True)
+        self.progress(f"bus on tcp/127.0.0.1:{opt.port}; logs in {opt.nodes_log}")
+        anchor = open_session(self.bus)  # hold the meeting point for the whole run
+        watcher = Watcher(self.bus)
+        try:
+            self.start("recorder", "--output", str(opt.out / "session.mcap"))
+            self.start("sim_bridge", *self.sim_args("teach"))
+            self.start("smoother")
+            self.start("mapper")
+            self.start("perception")
+            self.start("executor")
+            self.start("learner", "--data-dir", str(data), "--seed", str(opt.seed), "--plot", "true")
+            self.start("sequencer", "--demos-to-learn", str(opt.demos), "--auto-reproduce", "false")
+            self.start("teacher", "--demos", str(opt.demos), "--seed", str(opt.seed))
+            needed = {"recorder", "sim_bridge", "smoother", "mapper", "perception", "executor",
+                      "learner", "sequencer", "teacher"}
+            missing = watcher.wait_alive(needed, 90)
+            if missing:
+                return self.fail(f"nodes did not come up: {', '.join(sorted(missing))}")
+            self.progress("all nodes alive; teaching")
+            watcher.command("teach")
+            ok, cause = self.follow(watcher, until={"idle"}, after_any={"learn"}, phase="teach+learn")
+            if not ok:
+                return self.fail(cause)
+            self.summary["n_demos"] = self.count_demos(data)
+            self.progress(f"learned from {self.summary['n_demos']} demonstrations; "
+                          "switching to the assembly table")
+            self.stop("teacher", "sim_bridge")
+            self.start("sim_bridge", *self.sim_args("assembly"))
+            missing = watcher.wait_alive({"sim_bridge"}, 60)
+            if missing:
+                return self.fail("simulator did not come back for reproduction")
+            time.sleep(1.0)  # let perception see the new table
+            watcher.command("reproduce")
+            ok, cause = self.follow(watcher, until={"done"}, phase="reproduce")
+            self.evaluate(watcher)
+            if not ok:
+                return self.fail(cause)
+            return self.finish()
+        finally:
+            watcher.close()
+            stop_all(list(self.children.values()), grace_s=10)
+            self.children.clear()
+            anchor.close()
+
+    def follow(self, w: Watcher, until: set[str], phase: str,
+               after_any: set[str] | None = None) -> tuple[bool, str]:
+        """Print each transition until a state in ``until`` (reached after one of
+        ``after_any`` when given); a fault ends it with its cause."""
+        deadline = time.monotonic() + self.opt.timeout_s
+        seen_after = after_any is None
+        entered = time.monotonic()
+        last_state = ""
+        while time.monotonic() < deadline:
+            for name, child in self.children.items():
+                if not child.running():
+                    return False, f"node {name} exited (see {self.opt.nodes_log / (name + '.log')})"
+            try:
+                st = w.status.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            now = time.monotonic()
+            if last_state:
+                self.stages.append({"state": last_state, "duration_s": round(now - entered, 3),
+                                    "phase": phase})
+            last_state, entered = st.state, now
+            cause = f" ({st.cause})" if st.cause else ""
+            self.progress(f"{st.previous or '-'} -> {st.state}{cause}")
+            top = st.state.split("/", 1)[0]
+            if top == "fault":
+                return False, st.cause or "fault"
+            if after_any and top in after_any:
+                seen_after = True
+            if seen_after and top in until:
+                return True, ""
+        return False, f"timeout after {self.opt.timeout_s:.0f} s in {phase}"
+
+    # --------------------------------------------------------------- results
+    def count_demos(self, data: Path) -> int:
+        from services.learner.store import DemoStore
+
+        return len(DemoStore(data).list_demos())
+
+    def evaluate(self, w: Watcher) -> None:
+        with w.lock:
+            truth = w.last_truth
+            forces = [f for _, state, f in w.force_log if state.startswith("reproduce/insert")]
+        self.summary["peak_force_n"] = round(max(forces), 2) if forces else None
+        if truth is None:
+            self.summary["cause_truth"] = "no ground truth received"
+            return
+        poses = {o.name: np.array(o.position) for o in truth.objects}
+        a, b = poses.get("block_a"), poses.get("block_b")
+        if a is None or b is None:
+            return
+        from sim_bridge.sim import seated
+
+        ok, dz, dxy = seated(a, b)
+        self.summary["alignment_error_mm"] = round(dxy * 1e3, 2)
+        self.summary["height_error_mm"] = round(dz * 1e3, 2)
+        self.summary["seated"] = ok
+
+    def metrics_and_plots(self) -> None:
+        from services.learner import metrics as lm
+        from services.learner.store import DemoStore
+
+        store = DemoStore(self.opt.out / "data")
+        demos = [store.load_demo(d) for d in store.list_demos()]
+        models = store.list_models()
+        if not demos or not models:
+            return
+        model = store.load_model(models[0])
+        self.summary["n_states"] = model.n_states
+        try:
+            self.summary["metrics"] = lm.summary_against_model(model, demos)
+        except AttributeError:
+            self.summary["metrics"] = {}
+        plot = self.opt.out / "data" / "plots"
+        if plot.is_dir():
+            for png in plot.glob("*.png"):
+                shutil.copy(png, self.opt.out / f"learned_{png.name}")
+
+    def write_summary(self) -> None:
+        self.summary["stages"] = self.stages
+        self.summary["wall_s"] = round(time.monotonic() - self.t0, 1)
+        path = self.opt.out / "summary.json"
+        path.write_text(json.dumps(self.summary, indent=1))
+        self.progress(f"wrote {path}")
+
+    def fail(self, cause: str) -> int:
+        self.summary["success"] = False
+        self.summary["cause"] = cause
+        self._safe_metrics()
+        self.write_summary()
+        print(f"lfd demo: FAILED: {cause}", file=sys.stderr)
+        return 1
+
+    def finish(self) -> int:
+        self._safe_metrics()
+        self.summary["success"] = bool(self.summary["seated"])
+        if not self.summary["success"]:
+            self.summary["cause"] = (f"block not seated: {self.summary.get('height_error_mm')} mm "
+                                     f"from the seated height, {self.summary.get('alignment_error_mm')} mm off")
+        self.write_summary()
+        verdict = "SEATED" if self.summary["success"] else "NOT SEATED"
+        self.progress(f"{verdict}: peak force {self.summary.get('peak_force_n')} N, "
+                      f"alignment {self.summary.get('alignment_error_mm')} mm")
+        return 0 if self.summary["success"] else 1
+
+    def _safe_metrics(self) -> None:
+        try:
+            self.metrics_and_plots()
+        except Exception as err:  # results must still be written
+            self.summary["metrics_error"] = repr(err)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    port = args.port or DEFAULT_PORT
+    if not args.port and anchor_is_up(port):
+        port = free_port()  # something else holds 7447: keep this run to itself
+    opt = DemoOptions(out=Path(args.out), demos=args.demos, seed=args.seed, fast=args.fast,
+                      port=port, timeout_s=args.timeout, video=not args.no_video)
+    return Demo(opt).run()
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="teach, learn and reproduce the assembly in simulation",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--demos", type=int, default=3, help="demonstrations to teach (default 3)")
+    p.add_argument("--seed", type=int, default=1, help="seed for the teacher and the layout")
+    p.add_argument("--fast", action="store_true", help="run the simulator faster than real time")
+    p.add_argument("--out", default="lfd-demo-out", help="results directory")
+    p.add_argument("--port", type=int, default=0, help="bus port (default 7447, or a free one)")
+    p.add_argument("--timeout", type=float, default=600.0, help="give up after S seconds per phase")
+    p.add_argument("--no-video", action="store_true", help="skip reproduction.mp4")
+    p.set_defaults(func=cmd_demo)
