@@ -1,0 +1,504 @@
+"""Sequencer node: the task state machine and the segmenter, driven only by messages.
+
+In: ``task/cmd``, ``sensors/skeleton/smoothed`` and ``perception/objects`` (segmenter and
+object reports), ``learner/demos/*`` puts (demo stored), ``learner/models/{skill}`` or
+``learner/trajectory`` (learned), ``faults/learner`` (learn failed), ``executor/result``,
+liveliness ``alive/*``, ``clock``.
+Out: ``task/status`` (every transition; once at startup with trigger ``startup``; and the
+current status every second, marked ``detail["repeat"] = "1"``), ``task/segment``,
+``executor/goal``, ``task/cmd`` (only ``learn``, when teaching ends by itself after N
+demos, so the learner fits), ``faults/{name}`` (refused commands).
+
+Every machine event goes through one FIFO of jobs run by one task: events are applied
+in arrival order, and the machine's listener (which may not await machine events, see
+statemachine/README.md) only publishes, sends goals and (re)arms the state timer.
+
+Contract with the executor: a new goal preempts the running one; ``hold`` keeps the arm
+still, ``follow`` forwards the mapper's targets, ``stop`` ends following. Only the
+result of the current step's goal moves the machine; results of other goals are ignored.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import secrets
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from protocol.kinect import JOINT_INDEX
+from protocol.messages import (
+    Demonstration,
+    ExecutorAction,
+    ExecutorGoal,
+    ExecutorResult,
+    Fault,
+    Header,
+    ObjectDetections,
+    SegmentEvent,
+    SkeletonFrame,
+    SkillModel,
+    TaskCommand,
+    TaskStatus,
+    Trajectory,
+)
+from services.runtime import Node, NodeConfig
+from sim_bridge.cameras import from_camera
+from statemachine.hsm import (
+    ACTION_FOR_STATE,
+    ALL_STATES,
+    DEFAULT_TIMEOUTS_S,
+    SEP,
+    MachineConfig,
+    StaleEvent,
+    TaskMachine,
+    TriggerRefused,
+    standing_action_for,
+)
+from statemachine.segmenter import Segmenter, SegmenterConfig, SegmentOutput
+
+_SEG = SegmenterConfig()  # defaults of the segmentation thresholds, read below
+STEPS: tuple[str, ...] = tuple(ACTION_FOR_STATE)  # reproduction steps in execution order
+_KINECT_TO_OPTICAL = np.array([-1.0, -1.0, 1.0])  # Kinect frame = optical frame turned pi about z
+
+
+def kinect_to_base(points_k: np.ndarray, cam_position: list[float],
+                   cam_orientation: list[float]) -> np.ndarray:
+    """Kinect-frame points (N, 3) into the base frame, given the camera's optical-frame pose."""
+    return from_camera(np.atleast_2d(points_k) * _KINECT_TO_OPTICAL, np.asarray(cam_position),
+                       np.asarray(cam_orientation))
+
+
+def _under(state: str, paths: list[str]) -> bool:
+    """Whether ``state`` is one of ``paths`` or inside one of them."""
+    return any(state == p or state.startswith(p + SEP) for p in paths)
+
+
+@dataclass
+class SequencerConfig(NodeConfig):
+    skill: str = "assembly"  # the skill taught, learned and reproduced
+    arm: str = "right"  # the arm in goals and segment events
+    demos_to_learn: int = 3  # demonstrations in one teach session before learning starts
+    auto_reproduce: bool = False  # reproduce as soon as the model is learned (lfd demo: true)
+    grasp_retries: int = 1  # failed grasps retried from the approach pose
+    timeouts_s: dict[str, float] = field(default_factory=dict)  # per-state limits (s), merged onto hsm.DEFAULT_TIMEOUTS_S
+    step_timeout_s: float = 30.0  # executor goal timeout for steps without a state limit
+    required_nodes: list[str] = field(default_factory=lambda: ["executor", "perception", "sim_bridge"])  # liveliness needed during reproduction
+    watch_object_states: list[str] = field(default_factory=lambda: ["reproduce/place/transport"])  # states (or parents) where losing the block faults
+    object_lost_s: float = 0.5  # block unseen this long (detection stamps) = lost
+    max_object_age_s: float = 0.5  # detections older than this vs. the skeleton frame are ignored; 0 = never
+    learner_node: str = "learner"  # its faults/{name} "learn_failed" ends learning with a fault
+    camera: str = "head_camera"  # detections from this camera (the Kinect stand-in) only
+    hand_joint: str = "HandRight"  # skeleton joint the segmenter follows
+    min_tracking_state: int = 1  # lowest joint tracking state used (1 inferred, 2 tracked)
+    object_label: str = "block_a"  # the teacher's block
+    target_label: str = "block_b"  # the block it is placed on
+    status_period_s: float = 1.0  # current status is repeated this often for late joiners
+    use_sim_clock: bool = True  # state timers count sim time while a clock is published
+    wall_clock_states: list[str] = field(default_factory=lambda: ["learn"])  # timers in wall time (computation, not motion)
+    # segmenter thresholds (statemachine/segmenter.py, thesis listing C.2)
+    grasp_distance_m: float = _SEG.grasp_distance_m  # hand-object distance counted as "at" the object
+    grasp_frames: int = _SEG.grasp_frames  # N consecutive close frames before a grasp counts
+    moved_distance_m: float = _SEG.moved_distance_m  # object displacement showing it was picked up
+    place_distance_m: float = _SEG.place_distance_m  # x-y object-target distance counted as placed
+    place_height_m: float = _SEG.place_height_m  # max height above the target for a place
+    still_frames: int = _SEG.still_frames  # M still frames at the target that end a demo
+    still_speed_m_per_frame: float = _SEG.still_speed_m_per_frame  # speed below which the object is still
+    still_lag_frames: int = _SEG.still_lag_frames  # frames the still speed is measured over
+    release_distance_m: float = _SEG.release_distance_m  # hand-object distance meaning let go
+    release_frames: int = _SEG.release_frames  # frames beyond it before a let-go counts
+    max_missing_frames: int = _SEG.max_missing_frames  # K missing frames tolerated mid-demo
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("skill", "arm", "object_label", "target_label", "camera", "learner_node"):
+            if not getattr(self, name):
+                raise ValueError(f"{name} must not be empty")
+        if self.hand_joint not in JOINT_INDEX:
+            raise ValueError(f"hand_joint {self.hand_joint!r} is not a Kinect joint")
+        if self.min_tracking_state not in (1, 2):
+            raise ValueError("min_tracking_state must be 1 or 2")
+        for name in ("step_timeout_s", "object_lost_s", "status_period_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive")
+        if self.max_object_age_s < 0:
+            raise ValueError("max_object_age_s must be >= 0")
+        for name in ("watch_object_states", "wall_clock_states"):
+            unknown = [p for p in getattr(self, name) if p not in ALL_STATES]
+            if unknown:  # a typo would silently switch the check off
+                raise ValueError(f"{name} has unknown states {unknown}")
+        if not all(self.required_nodes):
+            raise ValueError("required_nodes must not contain empty names")
+        self.machine_config()  # validates demos_to_learn, grasp_retries, timeouts_s
+        self.segmenter_config()  # validates the thresholds
+
+    def machine_config(self) -> MachineConfig:
+        return MachineConfig(demos_to_learn=self.demos_to_learn, grasp_retries=self.grasp_retries,
+                             auto_reproduce=self.auto_reproduce,
+                             timeouts_s={**DEFAULT_TIMEOUTS_S, **self.timeouts_s})
+
+    def segmenter_config(self) -> SegmenterConfig:
+        return SegmenterConfig(**{f.name: getattr(self, f.name) for f in fields(SegmenterConfig)})
+
+
+Job = Callable[[], Awaitable[Any]]
+
+
+class SequencerNode(Node):
+    """Runs the task state machine (teach, learn, reproduce) and the demo segmenter."""
+
+    kind = "sequencer"
+    Config = SequencerConfig
+    inputs = ("task_cmd", "skeleton_smoothed", "objects", "executor_result", "demo", "model",
+              "trajectory", "fault", "alive", "clock")
+    outputs = ("task_status", "task_segment", "executor_goal", "task_cmd", "fault")
+    config: SequencerConfig
+
+    async def setup(self) -> None:
+        c = self.config
+        self.machine = TaskMachine(self._on_transition, c.machine_config())
+        self.segmenter = Segmenter(c.segmenter_config())
+        self._run = f"{time.strftime('%Y%m%dT%H%M%S')}-{secrets.token_hex(2)}"  # unique ids per run
+        self._jobs: asyncio.Queue[Job] = asyncio.Queue()
+        self._entry = self.machine.token  # the state entry the node last acted on
+        self._goal_id = ""  # goal of the current reproduction step ("" = none expected)
+        self._goals = 0
+        self._mode: ExecutorAction | None = None  # standing mode last sent (follow/hold)
+        self._timer: asyncio.Task[None] | None = None
+        self._demo_id = ""  # demonstration being recorded ("" = none)
+        self._demos = 0
+        self._frame_ns = 0  # stamp of the last skeleton frame (stamps a discarded demo's abort)
+        self._alive: set[str] = set()
+        self._clock: tuple[int, float] | None = None  # (sim ns, monotonic when received)
+        self._det: ObjectDetections | None = None  # latest detections of our camera
+        self._seen_ns: int | None = None  # stamp the block was last seen
+        self._watch_from: int | None = None  # first detection stamp in a watched state
+        self._lost_sent = False  # object_lost reported for this state entry
+        self._status = TaskStatus(state=self.machine.state, trigger="startup")
+        self.status_pub = self.publisher(self.keys.task_status)
+        self.segment_pub = self.publisher(self.keys.task_segment)
+        self.goal_pub = self.publisher(self.keys.executor_goal)
+        self.cmd_pub = self.publisher(self.keys.task_cmd)
+        self.fault_pub = self.publisher(self.keys.fault(self.name))
+        self.spawn(self._worker(), name="machine events")
+        self._publish_status()
+        self.subscribe(self.keys.task_cmd, self.on_command)
+        # FIFO: the segmenter counts frames, so it must see every one.
+        self.subscribe(self.keys.skeleton_smoothed, self.on_skeleton, delivery="fifo", maxsize=300)
+        self.subscribe(self.keys.objects, self.on_objects)
+        self.subscribe(self.keys.executor_result, self.on_result)
+        self.subscribe(self.keys.pattern("demo"), self.on_demo)
+        self.subscribe(self.keys.model(c.skill), self.on_learned)
+        self.subscribe(self.keys.trajectory, self.on_learned)
+        self.subscribe(self.keys.fault(c.learner_node), self.on_learner_fault)
+        self.subscribe(self.keys.clock, self.on_clock)
+        # history=True: tokens that exist already arrive as puts, so the start set is known.
+        self._alive_sub = self.session.liveliness().declare_subscriber(
+            self.keys.pattern("alive"), self._on_alive_sample, history=True)
+
+    async def teardown(self) -> None:
+        state = self.machine.state
+        if state.startswith(("teach", "reproduce")):
+            self._send("hold")  # nobody sequences the robot any more: keep it still
+        with contextlib.suppress(Exception):
+            self._alive_sub.undeclare()
+
+    async def main(self) -> None:
+        assert self._stop is not None
+        while not self._stop.is_set():
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(self._stop.wait(), self.config.status_period_s)
+            if not self._stop.is_set():
+                self._publish_status(repeat=True)
+
+    # ------------------------------------------------------------------ the event queue
+
+    def _enqueue(self, job: Job) -> None:
+        self._jobs.put_nowait(job)
+
+    async def _worker(self) -> None:
+        while True:
+            job = await self._jobs.get()
+            try:
+                await job()
+            except StaleEvent as err:  # a late result or timer: expected, harmless
+                self.log.debug("%s", err)
+            except TriggerRefused as err:
+                self.log.info("%s", err)
+            except asyncio.CancelledError:
+                raise
+            except Exception:
+                self.log.exception("machine event failed")
+
+    # ------------------------------------------------------------------ inputs
+
+    def on_command(self, key: str, cmd: TaskCommand) -> None:
+        if cmd.header.source == self.name:
+            return  # our own "learn" for the learner
+        self._enqueue(lambda: self._command(cmd))
+
+    async def _command(self, cmd: TaskCommand) -> None:
+        if cmd.command in ("teach", "learn", "reproduce") and cmd.skill != self.config.skill:
+            self._refuse(cmd, f"skill {cmd.skill!r} is not this sequencer's ({self.config.skill!r})")
+            return
+        try:
+            await self.machine.command(cmd.command)
+        except TriggerRefused as err:
+            self._refuse(cmd, str(err))
+
+    def _refuse(self, cmd: TaskCommand, why: str) -> None:
+        self.log.warning("command %s refused: %s", cmd.command, why)
+        self.fault_pub.put(Fault(node=self.name, code="command_refused", message=why,
+                                 key=self.keys.task_cmd))
+
+    def on_demo(self, key: str, demo: Demonstration) -> None:
+        if demo.skill != self.config.skill:
+            return
+        self._enqueue(lambda: self._if_state("teach/placed",
+                                             lambda: self.machine.demo_stored(demo.demo_id)))
+
+    def on_learned(self, key: str, msg: SkillModel | Trajectory) -> None:
+        if msg.skill != self.config.skill:
+            return
+        cause = f"{type(msg).__name__.lower()}_ready"
+        self._enqueue(lambda: self._if_state("learn", lambda: self.machine.learned(True, cause)))
+
+    def on_learner_fault(self, key: str, fault: Fault) -> None:
+        if fault.code != "learn_failed":
+            return  # e.g. a dropped demo: teaching goes on
+        cause = f"learn_failed: {fault.message}"
+        self._enqueue(lambda: self._if_state("learn", lambda: self.machine.learned(False, cause)))
+
+    async def _if_state(self, state: str, event: Job) -> None:
+        """Deliver an event only in ``state``; a repeat announcement elsewhere is no error."""
+        if self.machine.state == state:
+            await event()
+
+    def on_result(self, key: str, res: ExecutorResult) -> None:
+        if not self._goal_id or res.goal_id != self._goal_id:
+            return  # a standing goal's, a cancelled step's, or someone else's
+        token = self._entry
+        self._enqueue(lambda: self.machine.step_done(res.success, res.cause, token=token))
+
+    def on_clock(self, key: str, msg: Any) -> None:
+        self._clock = (msg.header.stamp_ns, time.monotonic())
+
+    def _on_alive_sample(self, sample: zenoh.Sample) -> None:
+        # A Zenoh thread: only hand over to the loop.
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        up = sample.kind == zenoh.SampleKind.PUT
+        with contextlib.suppress(RuntimeError):  # loop closed at shutdown
+            self.loop.call_soon_threadsafe(self._on_alive, name, up)
+
+    def _on_alive(self, name: str, up: bool) -> None:
+        if up:
+            self._alive.add(name)
+            return
+        self._alive.discard(name)
+        if name in self.config.required_nodes:
+            self._enqueue(lambda: self._node_lost(name))
+
+    async def _node_lost(self, name: str) -> None:
+        if self._reproducing():
+            await self.machine.node_lost(name)
+
+    def _reproducing(self) -> bool:
+        m = self.machine
+        return m.state.startswith("reproduce") or (
+            m.state == "paused" and (m.paused_from or "").startswith("reproduce"))
+
+    def on_objects(self, key: str, det: ObjectDetections) -> None:
+        if det.camera != self.config.camera:
+            return
+        self._det = det
+        stamp = det.header.stamp_ns
+        if any(o.label == self.config.object_label for o in det.objects):
+            self._seen_ns = stamp
+        lost_ns = self.config.object_lost_s * 1e9
+        visible = self._seen_ns is not None and stamp - self._seen_ns <= lost_ns
+        state = self.machine.state
+        if state == "teach/waiting" and visible:
+            self._enqueue(lambda: self.machine.object_seen(self.config.object_label))
+        elif state == "teach/armed" and not visible:
+            self._enqueue(lambda: self.machine.object_lost(self.config.object_label))
+        elif self._watched(state) and not self._lost_sent:
+            if self._watch_from is None:
+                self._watch_from = stamp  # the block must show up within object_lost_s
+            if stamp - max(self._seen_ns or 0, self._watch_from) > lost_ns:
+                self._lost_sent = True
+                self._enqueue(lambda: self.machine.object_lost(self.config.object_label))
+
+    def _watched(self, state: str) -> bool:
+        return _under(state, self.config.watch_object_states)
+
+    def on_skeleton(self, key: str, frame: SkeletonFrame) -> None:
+        if not self.machine.state.startswith("teach/"):
+            return  # the segmenter runs only while teaching (and not while paused)
+        stamp = self._frame_ns = frame.header.stamp_ns
+        hand, obj, target = self._points(frame)
+        for out in self.segmenter.update(stamp, hand, obj, target):
+            self._enqueue(lambda out=out: self._on_segment(out, stamp))
+
+    def _points(self, frame: SkeletonFrame) -> tuple[np.ndarray | None, ...]:
+        """Hand, block and target in the base frame (None where unknown or stale)."""
+        c, det = self.config, self._det
+        if det is None:
+            return None, None, None
+        j = JOINT_INDEX[c.hand_joint]
+        hand = None
+        if frame.states.numpy()[j] >= c.min_tracking_state:
+            p = frame.positions.numpy()[j]
+            hand = p if frame.header.frame_id == "base" else kinect_to_base(
+                p, det.camera_position, det.camera_orientation)[0]
+        age = abs(frame.header.stamp_ns - det.header.stamp_ns) * 1e-9
+        if c.max_object_age_s and age > c.max_object_age_s:
+            return hand, None, None
+        pos = {o.label: np.asarray(o.position) for o in det.objects}
+        return hand, pos.get(c.object_label), pos.get(c.target_label)
+
+    async def _on_segment(self, out: SegmentOutput, stamp: int) -> None:
+        state = self.machine.state
+        if out.kind == "start":
+            if state not in ("teach/waiting", "teach/armed"):
+                self.log.warning("grasp seen in %s: ignored", state)
+                self.segmenter.reset()  # so no end follows for a demo never announced
+                return
+            self._demos += 1
+            self._demo_id = f"{self.config.skill}-{self._run}-{self._demos:03d}"
+            self._segment(out.kind, out, stamp)
+            await self.machine.segment("start", out.reason)
+        elif self._demo_id:
+            self._segment(out.kind, out, stamp)
+            self._demo_id = ""
+            if state == "teach/recording":
+                await self.machine.segment(out.kind, out.reason)
+
+    def _segment(self, kind: str, out: SegmentOutput | None, stamp: int, reason: str = "") -> None:
+        ev = SegmentEvent(header=Header(stamp_ns=stamp), event=kind,  # type: ignore[arg-type]
+                          demo_id=self._demo_id, arm=self.config.arm,
+                          reason=out.reason if out else reason,
+                          start_stamp_ns=out.start_stamp_ns if out else 0,
+                          end_stamp_ns=out.stamp_ns if out and kind != "start" else 0,
+                          thresholds=self.segmenter.config.thresholds())
+        self.segment_pub.put(ev)
+
+    # ------------------------------------------------------------------ transitions
+
+    def _on_transition(self, state: str, previous: str, trigger: str, cause: str) -> None:
+        """The machine's listener: publish, then act on a new state entry. Never awaits."""
+        m = self.machine
+        entered = m.token != self._entry
+        if entered:
+            self._entry = m.token
+            self._goal_id = ""  # whatever was running, its result no longer counts
+            self._watch_from, self._lost_sent = None, False
+            if self._timer is not None:
+                self._timer.cancel()
+                self._timer = None
+        self._status = TaskStatus(state=state, previous=previous, trigger=trigger, cause=cause,
+                                  progress=self._progress(), detail=self._detail())
+        self._publish_status()
+        if not entered:
+            return  # an internal transition (e.g. block merged with B after release)
+        self._teaching(state, previous, trigger, cause)
+        req = m.action
+        if req is not None:
+            self._goal_id = self._send(req.action, timeout_s=req.timeout_s or self.config.step_timeout_s,
+                                       params={"attempt": float(req.attempt)})
+            self._mode = None
+        else:
+            mode = standing_action_for(state)
+            if mode != self._mode:
+                if mode is not None:
+                    self._send(mode)
+                elif self._mode == "follow":
+                    self._send("stop")
+                self._mode = mode
+        if (secs := m.timeout_s) is not None:
+            sim = not _under(state, self.config.wall_clock_states)
+            self._timer = self.spawn(self._time_limit(secs, m.token, sim), name=f"timer {state}")
+        if state == "learn" and trigger == "demo_stored":
+            # The learner fits on a learn command; when teaching ends by itself, say it.
+            self.cmd_pub.put(TaskCommand(command="learn", skill=self.config.skill,
+                                         args={"demo_ids": ",".join(m.demo_ids)}))
+        if state.startswith("reproduce") and not previous.startswith("reproduce") \
+                and previous != "paused":
+            for name in self.config.required_nodes:
+                if name not in self._alive:  # never start moving without the nodes it needs
+                    self._enqueue(lambda name=name: self._node_lost(name))
+
+    def _teaching(self, state: str, previous: str, trigger: str, cause: str) -> None:
+        """Segmenter housekeeping on teach entries and exits."""
+        if state.startswith("teach") and not previous.startswith("teach") and previous != "paused":
+            self.segmenter.reset()  # a new teach session
+        if self._demo_id and state not in ("teach/recording", "paused"):
+            # Left recording other than by a segment end (timeout, abort, node lost): the
+            # learner must drop the partial demo.
+            self._segment("abort", None, self._frame_ns, reason=cause or trigger)
+            self._demo_id = ""
+            self.segmenter.reset()
+
+    def _send(self, action: ExecutorAction, timeout_s: float | None = None,
+              params: dict[str, float] | None = None) -> str:
+        self._goals += 1
+        goal_id = f"{self.name}-{self._run}-{self._goals}"
+        self.goal_pub.put(ExecutorGoal(goal_id=goal_id, action=action, arm=self.config.arm,
+                                       params=params or {},
+                                       timeout_s=timeout_s or self.config.step_timeout_s))
+        return goal_id
+
+    async def _time_limit(self, seconds: float, token: int, use_sim: bool = True) -> None:
+        """Wait ``seconds``, counted in sim time while a clock ticks (if ``use_sim``) and in
+        wall time when it is silent (no simulator, or it stalled), then report the timeout."""
+        def sim_now() -> int | None:
+            return self._sim_ns() if use_sim else None
+
+        elapsed, wall, clock = 0.0, time.monotonic(), sim_now()
+        while elapsed < seconds:
+            await asyncio.sleep(min(0.05, seconds - elapsed))
+            now, sim = time.monotonic(), sim_now()
+            if sim is not None and clock is not None:
+                elapsed += max(0.0, (sim - clock) * 1e-9)  # a restarted sim never runs time back
+            else:
+                elapsed += now - wall
+            wall, clock = now, sim
+        self._enqueue(lambda: self.machine.timeout(token))
+
+    def _sim_ns(self) -> int | None:
+        """Latest sim time, or None when sim time is not in use or the clock is silent."""
+        if not self.config.use_sim_clock or self._clock is None:
+            return None
+        stamp, received = self._clock
+        return stamp if time.monotonic() - received < 1.0 else None
+
+    def _progress(self) -> float:
+        """Fraction of reproduction steps done (where it stopped, when paused or faulted)."""
+        m = self.machine
+        state = {"paused": m.paused_from, "fault": m.fault_state}.get(m.state, m.state) or ""
+        if state == "done":
+            return 1.0
+        return STEPS.index(state) / len(STEPS) if state in STEPS else 0.0
+
+    def _detail(self) -> dict[str, str]:
+        m, c = self.machine, self.config
+        d = {"skill": c.skill, "demos": f"{len(m.demo_ids)}/{c.demos_to_learn}"}
+        if m.action is not None:
+            d.update(action=m.action.action, attempt=str(m.action.attempt))
+        if m.paused_from:
+            d["paused_from"] = m.paused_from
+        if m.state == "fault":
+            d["fault_state"] = m.fault_state
+        if self._demo_id:
+            d["demo_id"] = self._demo_id
+        return d
+
+    def _publish_status(self, repeat: bool = False) -> None:
+        s = self._status
+        detail = {**s.detail, "repeat": "1"} if repeat else s.detail
+        self.status_pub.put(TaskStatus(state=s.state, previous=s.previous, trigger=s.trigger,
+                                       cause=s.cause, progress=s.progress, detail=detail))
