@@ -46,12 +46,18 @@ def add_bus_flags(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--zenoh-config", help="a Zenoh JSON5 config file applied first")
     g.add_argument("--user", help="user name for a router with access control")
     g.add_argument("--password", help="password for a router with access control")
+    g.add_argument("--password-file", help="read the password from this file (keeps it off ps)")
 
 
 def bus_from_args(args: argparse.Namespace) -> BusConfig:
     overrides = {k: getattr(args, k) for k in ("mode", "listen", "connect", "robot", "port",
                                                "multicast", "zenoh_config", "user", "password")
                  if getattr(args, k, None) is not None}
+    if getattr(args, "password_file", None):
+        try:
+            overrides["password"] = Path(args.password_file).read_text().strip()
+        except OSError as err:
+            raise cfg.ConfigError(f"cannot read password file {args.password_file}: {err}") from None
     doc = cfg.read_toml(getattr(args, "config", None))
     table = dict(doc.get("bus", {}))
     table.update(overrides)
@@ -61,7 +67,8 @@ def bus_from_args(args: argparse.Namespace) -> BusConfig:
 def bus_args(args: argparse.Namespace) -> list[str]:
     """The bus flags again, to hand to child processes."""
     out: list[str] = []
-    for name in ("config", "mode", "robot", "port", "zenoh_config", "user", "password"):
+    for name in ("config", "mode", "robot", "port", "zenoh_config", "user", "password",
+                 "password_file"):
         value = getattr(args, name, None)
         if value is not None:
             out += [f"--{name.replace('_', '-')}", str(value)]
@@ -107,21 +114,55 @@ def cmd_run(args: argparse.Namespace) -> int:
     return asyncio.run(cls(node_cfg, bus).run())
 
 
+def manifest_specs(path: str, host: str) -> tuple[list, list[str]]:
+    """The child specs and common bus flags for one host of a launch manifest."""
+    from services.supervisor import ChildSpec
+
+    doc = cfg.read_toml(path)
+    hosts = doc.get("hosts", {})
+    if host not in hosts:
+        raise cfg.ConfigError(f"{path}: no host {host!r}; hosts: {', '.join(sorted(hosts))}")
+    common: list[str] = []
+    bus = {**doc.get("bus", {}), **hosts[host].get("bus", {})}
+    for key, value in bus.items():
+        flag = "--" + key.replace("_", "-")
+        for item in value if isinstance(value, list) else [value]:
+            common += [flag, str(item)]
+    specs = []
+    for node in hosts[host].get("nodes", []):
+        extra = [str(a) for a in doc.get("nodes", {}).get(node, {}).get("args", [])]
+        router = doc.get("router", {})
+        if router:  # behind an access-controlled router every node has its identity
+            extra += ["--user", node]
+            if router.get("password_dir"):
+                extra += ["--password-file", str(Path(router["password_dir"]) / f"{node}.password")]
+        specs.append(ChildSpec(node, extra))
+    return specs, common
+
+
 def cmd_up(args: argparse.Namespace) -> int:
     from services.registry import available_nodes
-    from services.supervisor import ChildSpec, Supervisor
+    from services.supervisor import ChildSpec, RestartPolicy, Supervisor
 
-    names = [n for part in (args.nodes or []) for n in part.split(",") if n] or [
-        n for n in available_nodes() if n not in ("replay", "skeleton_replay", "recorder")]
     try:
         bus = bus_from_args(args)
+        if args.manifest:
+            if not args.host:
+                raise cfg.ConfigError("--manifest needs --host NAME")
+            specs, common = manifest_specs(args.manifest, args.host)
+            common += bus_args(args)
+        else:
+            names = [n for part in (args.nodes or []) for n in part.split(",") if n] or [
+                n for n in available_nodes() if n not in ("replay", "skeleton_replay", "recorder")]
+            specs, common = [ChildSpec(n) for n in names], bus_args(args)
     except cfg.ConfigError as err:
         print(f"lfd up: {err}", file=sys.stderr)
         return 2
-    specs = [ChildSpec(n) for n in names]
-    print(f"lfd up: starting {', '.join(names)}; logs in {args.log_dir}", flush=True)
-    sup = Supervisor(specs, common_args=bus_args(args), bus=bus,
-                     log_dir=Path(args.log_dir) if args.log_dir else None)
+    print(f"lfd up: starting {', '.join(s.label for s in specs)}; logs in {args.log_dir}", flush=True)
+    sup = Supervisor(specs, common_args=common, bus=bus,
+                     policy=RestartPolicy(max_restarts=args.max_restarts),
+                     log_dir=Path(args.log_dir) if args.log_dir else None,
+                     hold_anchor=not (bus.listen or bus.connect or "--connect" in common))
     return sup.run(duration_s=args.duration)
 
 
@@ -343,6 +384,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--nodes", action="append", help="comma-separated node names (default: all built)")
     p.add_argument("--log-dir", default="lfd-logs", help="one log file per node here")
     p.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0 = never)")
+    p.add_argument("--manifest", help="launch manifest (TOML): which nodes run on which host")
+    p.add_argument("--host", help="this host's name in the manifest")
+    p.add_argument("--max-restarts", type=int, default=20, help="give up on a node after N quick restarts")
     add_bus_flags(p)
     p.set_defaults(func=cmd_up)
 
