@@ -10,17 +10,30 @@ The cases run interleaved, ``--repeats`` rounds; rates are medians over rounds. 
 is the median over rounds of the CPU-time ratio of each Simulator case to its bare peer run
 just before it (the machine is shared: back-to-back pairs and process CPU time make the
 ratio steady; wall time is what the real-time factor means).
-Prints a table and writes JSON to bench/results/sim_rtf.json.
 
-    .venv/bin/python bench/sim_rtf.py [--scene assembly] [--seconds 5] [--repeats 3]
+Then the bridge (``SimBridgeNode``, the real node: its simulation thread, message encoding
+and publishing on a real Zenoh session on loopback to a listener in another process that
+subscribes to everything), as fast as possible, against bare ``mj_step`` of the same model
+in the same run, interleaved over ``--bridge-repeats`` rounds:
+  * idle and moving (arms on the scripted motion, ``motion="scripted"``), cameras off,
+  * moving with the default cameras (head RGB-D 15 Hz 320x240, wrists RGB 5 Hz 160x120),
+and a paced 1.0x run with default cameras: the real-time factor it holds, and the latency
+from a JointCommand put (by a probe node in this process) to the first joint state that
+shows the arm moving (tick quantisation and rendering included).
+Prints tables and writes JSON to bench/results/sim_rtf.json.
+
+    .venv/bin/python bench/sim_rtf.py [--scene assembly] [--seconds 0.5] [--repeats 21]
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import os
 import platform
+import signal
+import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -35,6 +48,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from protocol import baxter  # noqa: E402
+from protocol.arrays import NDArray  # noqa: E402
+from protocol.messages import JointCommand  # noqa: E402
+from services.runtime import BusConfig, Node, free_port  # noqa: E402
+from sim_bridge.node import SimBridgeConfig, SimBridgeNode  # noqa: E402
 from sim_bridge.sim import Simulator  # noqa: E402
 from sim_bridge.sim_tools import scripted_targets  # noqa: E402
 
@@ -42,6 +59,7 @@ HEAD_HZ, WRIST_HZ = 15.0, 5.0
 CAM_W, CAM_H = 320, 240
 TARGET_OVERHEAD = 0.20
 TARGET_RTF_CAMERAS = 1.0
+BRIDGE_WRIST_W, BRIDGE_WRIST_H = 160, 120  # the bridge's default wrist image size
 
 
 class Timer:
@@ -142,14 +160,230 @@ def render_ms(sim: Simulator, camera: str, depth: bool, n: int = 30) -> float:
         sim.render(camera, CAM_W, CAM_H, depth=depth)
     return 1000.0 * (time.perf_counter() - t0) / n
 
+# --------------------------------------------------------------------------- the bridge
+
+def listen(port: int) -> int:
+    """The listener process: hold the loopback anchor, subscribe to everything, count; print
+    the counts as JSON on SIGTERM."""
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    session = zenoh.open(conf)
+    counts: dict[str, int] = {}
+    nbytes = [0]
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        counts[key] = counts.get(key, 0) + 1
+        nbytes[0] += len(sample.payload)
+
+    sub = session.declare_subscriber("lfd/**", on_sample)
+    stop: list[int] = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    print("ready", flush=True)
+    while not stop:
+        time.sleep(0.05)
+    sub.undeclare()
+    session.close()
+    print(json.dumps({"counts": counts, "bytes": nbytes[0]}), flush=True)
+    return 0
+
+
+def bridge_config(scene: str, seconds: float, moving: bool, cameras: bool, **kw) -> SimBridgeConfig:
+    return SimBridgeConfig(scene=scene, fast=True, duration_s=seconds, rtf_log_period_s=0,
+                           motion="scripted" if moving else "",
+                           head_rate_hz=HEAD_HZ if cameras else 0.0,
+                           wrist_rate_hz=WRIST_HZ if cameras else 0.0, **kw)
+
+
+def bridge_run(cfg: SimBridgeConfig, port: int) -> dict[str, float]:
+    """Run the node until its duration is simulated; the sim thread's own stats (steps, wall
+    time and process CPU over its loop, so start-up is not counted)."""
+    node = SimBridgeNode(cfg, BusConfig(port=port))
+    code = asyncio.run(node.run(install_signals=False))
+    assert code == 0, f"bridge exited with {code}"
+    return dict(node.stats)
+
+
+class _Probe(Node):
+    kind = "bench_probe"
+    inputs = ("joint_states",)
+    outputs = ("cmd_joints",)
+
+    async def setup(self) -> None:
+        self.cmd = self.publisher(self.keys.cmd_joints("right"))
+        self.arrivals: list[tuple[float, float]] = []  # (wall time, |v s0|)
+        self.subscribe(self.keys.joint_states, self._on_state, delivery="fifo")
+
+    def _on_state(self, key: str, msg) -> None:
+        self.arrivals.append((time.perf_counter(), abs(float(msg.velocity.numpy()[0]))))
+
+
+async def _paced_latency(scene: str, port: int, trials: int) -> dict[str, object]:
+    """At 1.0x with default cameras: send a small single joint move from rest and time the
+    first joint state that shows the joint moving; repeat."""
+    bus = BusConfig(port=port)
+    bridge = SimBridgeNode(SimBridgeConfig(scene=scene, rtf_log_period_s=0), bus)
+    probe = _Probe(bus=bus)
+    tasks = [asyncio.create_task(bridge.run(install_signals=False))]
+    await asyncio.sleep(0.2)
+    tasks.append(asyncio.create_task(probe.run(install_signals=False)))
+    while probe._state != "running" or bridge._state != "running":
+        await asyncio.sleep(0.02)
+    await asyncio.sleep(0.5)
+    names = list(baxter.arm_joint_names("right"))
+    q = np.array([0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0])
+    lat = []
+    for i in range(trials):
+        q = q.copy()
+        q[0] = 0.05 if i % 2 == 0 else -0.05
+        probe.arrivals.clear()
+        t0 = time.perf_counter()
+        probe.cmd.put(JointCommand(arm="right", names=names, positions=NDArray.of(q)))
+        await asyncio.sleep(0.6)  # the move (~0.25 s) and settling
+        moving = [t for t, v in probe.arrivals if t > t0 and v > 1e-3]
+        if moving:
+            lat.append(1000.0 * (moving[0] - t0))
+    t_wall = time.perf_counter()
+    for node in (probe, bridge):
+        node.stop()
+    await asyncio.gather(*tasks)
+    st = bridge.stats
+    return {"latency_ms": lat, "rtf": st["rtf"], "sim_s": st["steps"] * 1e-3, "wall_s": st["wall_s"],
+            "trials": trials, "unix_end": t_wall}
+
+
+def bridge_bench(scene: str, seconds: float, repeats: int, trials: int) -> dict[str, object]:
+    port = free_port()
+    listener = subprocess.Popen([sys.executable, __file__, "--listen", str(port)],
+                                stdout=subprocess.PIPE, text=True)
+    assert listener.stdout is not None
+    assert listener.stdout.readline().strip() == "ready"
+    time.sleep(0.3)
+    try:
+        sim = Simulator(scene)
+        model = sim.model
+        n = int(round(seconds / model.opt.timestep))
+        controls = record_controls(sim, command_goals(n))
+        sim.reset(0)
+        state0 = np.empty(mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_INTEGRATION))
+        mujoco.mj_getState(model, sim.data, state0, mujoco.mjtState.mjSTATE_INTEGRATION)
+        sim.close()
+
+        def timed(fn: Callable[[], Timer]) -> dict[str, float]:
+            t = fn()  # single-threaded: process CPU is the thread's
+            return {"steps": n, "wall_s": t.wall, "cpu_s": t.cpu, "thread_cpu_s": t.cpu}
+
+        sim = Simulator(scene)  # for the Simulator-only peer of the moving bridge
+
+        runs: dict[str, Callable[[], dict[str, float]]] = {
+            "bare mj_step idle (nstep=10)": lambda: timed(lambda: bare_steps(model, n, 10, state0)),
+            "bridge idle, cameras off": lambda: bridge_run(bridge_config(scene, seconds, False, False), port),
+            "bare mj_step moving (nstep=10)": lambda: timed(lambda: bare_moving(model, controls, state0)),
+            "Simulator moving, cameras off": lambda: timed(lambda: sim_moving(sim, n, False)),
+            "bridge moving, cameras off": lambda: bridge_run(bridge_config(scene, seconds, True, False), port),
+            "bridge moving, default cameras": lambda: bridge_run(bridge_config(scene, seconds, True, True), port),
+        }
+        pairs = {"idle": ("bridge idle, cameras off", "bare mj_step idle (nstep=10)"),
+                 "moving": ("bridge moving, cameras off", "bare mj_step moving (nstep=10)"),
+                 "moving_vs_simulator": ("bridge moving, cameras off",
+                                         "Simulator moving, cameras off")}
+        res: dict[str, list[dict[str, float]]] = {k: [] for k in runs}
+        for _ in range(repeats):
+            for name, run in runs.items():
+                res[name].append(run())
+        sim.close()
+        latency = asyncio.run(_paced_latency(scene, port, trials))
+    finally:
+        listener.send_signal(signal.SIGTERM)
+        out, _ = listener.communicate(timeout=10)
+    heard = json.loads(out.strip().splitlines()[-1])
+
+    rows = []
+    for name, rs in res.items():
+        steps = np.array([r["steps"] for r in rs])
+        wall = np.array([r["wall_s"] for r in rs])
+        cpu = np.array([r["cpu_s"] for r in rs])
+        thread = np.array([r["thread_cpu_s"] for r in rs])
+        rows.append({"case": name, "steps_per_s": float(np.median(steps / wall)),
+                     "steps_per_s_best": float(np.max(steps / wall)),
+                     "rtf": float(np.median(steps / wall)) * 1e-3,
+                     "cpu_us_per_step": float(np.median(1e6 * cpu / steps)),
+                     "sim_thread_cpu_us_per_step": float(np.median(1e6 * thread / steps))})
+
+    def ratio(a: str, b: str, what: str) -> float:
+        va = np.array([r[what] / r["steps"] for r in res[a]])
+        vb = np.array([r[what] / r["steps"] for r in res[b]])
+        return float(np.median(va / vb)) - 1.0
+
+    # Steps per second (wall) is the target's measure; CPU shows where the cost goes:
+    # the sim thread's own, and the process's (Zenoh sends on its own threads, on the
+    # other core, in parallel with the stepping).
+    overhead_wall = {k: ratio(a, b, "wall_s") for k, (a, b) in pairs.items()}
+    overhead_thread = {k: ratio(a, b, "thread_cpu_s") for k, (a, b) in pairs.items()}
+    overhead_cpu = {k: ratio(a, b, "cpu_s") for k, (a, b) in pairs.items()}
+    cams = "bridge moving, default cameras"
+    rtf_cams = float(np.median([r["steps"] / r["wall_s"] * 1e-3 for r in res[cams]]))
+    return {"rows": rows, "overhead_wall": overhead_wall, "overhead_sim_thread_cpu": overhead_thread,
+            "overhead_process_cpu": overhead_cpu,
+            "rtf_default_cameras": rtf_cams, "paced": latency, "listener": heard,
+            "seconds": seconds, "repeats": repeats}
+
+
+def print_bridge(b: dict) -> tuple[bool, bool]:
+    print(f"\nsim_bridge node vs bare mj_step - {b['seconds']:g} s simulated per case, "
+          f"median of {b['repeats']} interleaved rounds, publishing to a listener process")
+    print(f"{'case':<36}{'steps/s':>10}{'best':>9}{'RTF':>8}{'CPU us/step':>13}{'sim thread':>12}")
+    for r in b["rows"]:
+        print(f"{r['case']:<36}{r['steps_per_s']:>10.0f}{r['steps_per_s_best']:>9.0f}"
+              f"{r['rtf']:>8.2f}{r['cpu_us_per_step']:>13.1f}{r['sim_thread_cpu_us_per_step']:>12.1f}")
+    ow, ot, oc = b["overhead_wall"], b["overhead_sim_thread_cpu"], b["overhead_process_cpu"]
+    ok_overhead = ow["idle"] <= TARGET_OVERHEAD and ow["moving_vs_simulator"] <= TARGET_OVERHEAD
+    print("bridge overhead, cameras off (median of per-round ratios; + = slower / more CPU):")
+    for k, label in (("idle", "idle vs bare mj_step"), ("moving", "moving vs bare mj_step"),
+                     ("moving_vs_simulator", "moving vs Simulator.step")):
+        print(f"  {label:<26} steps/s {100 * ow[k]:+6.1f}%   sim-thread CPU {100 * ot[k]:+6.1f}%   "
+              f"process CPU {100 * oc[k]:+6.1f}%")
+    print(f"  target: steps/s overhead <= {100 * TARGET_OVERHEAD:.0f}% idle and over the "
+          f"Simulator moving: {'PASS' if ok_overhead else 'FAIL'}")
+    ok_rtf = b["rtf_default_cameras"] >= TARGET_RTF_CAMERAS
+    print(f"bridge real-time factor with default cameras, arms moving, as fast as possible: "
+          f"{b['rtf_default_cameras']:.2f} (target >= {TARGET_RTF_CAMERAS:.1f}): "
+          f"{'PASS' if ok_rtf else 'FAIL'}")
+    p = b["paced"]
+    lat = np.array(p["latency_ms"])
+    if lat.size:
+        print(f"paced 1.0x with default cameras: held {p['rtf']:.3f}x over {p['sim_s']:.1f} s; "
+              f"command -> joint state showing motion: median {np.median(lat):.1f} ms, "
+              f"max {lat.max():.1f} ms ({lat.size}/{p['trials']} trials)")
+    heard = b["listener"]
+    print(f"listener process received {sum(heard['counts'].values())} messages, "
+          f"{heard['bytes'] / 2**20:.0f} MiB, on {len(heard['counts'])} keys")
+    return ok_overhead, ok_rtf
+
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", default="assembly")
     ap.add_argument("--seconds", type=float, default=0.5, help="simulated seconds per case and round")
     ap.add_argument("--repeats", type=int, default=21)
+    ap.add_argument("--bridge-seconds", type=float, default=3.0,
+                    help="simulated seconds per bridge case and round")
+    ap.add_argument("--bridge-repeats", type=int, default=5)
+    ap.add_argument("--latency-trials", type=int, default=10)
+    ap.add_argument("--only-bridge", action="store_true", help="skip the Simulator cases")
+    ap.add_argument("--listen", type=int, help=argparse.SUPPRESS)  # the listener process
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "sim_rtf.json"))
     args = ap.parse_args(argv)
+    if args.listen:
+        return listen(args.listen)
+    if args.only_bridge:
+        b = bridge_bench(args.scene, args.bridge_seconds, args.bridge_repeats, args.latency_trials)
+        ok = print_bridge(b)
+        return 0 if all(ok) else 1
 
     sim = Simulator(args.scene)
     model = sim.model
@@ -215,13 +449,21 @@ def main(argv: list[str] | None = None) -> int:
     print(f"real-time factor with default cameras: {rtf_cams:.2f} (target >= {TARGET_RTF_CAMERAS:.1f}): "
           f"{'PASS' if ok_rtf else 'FAIL'}")
 
+    bridge = bridge_bench(args.scene, args.bridge_seconds, args.bridge_repeats, args.latency_trials)
+    ok_bridge_overhead, ok_bridge_rtf = print_bridge(bridge)
+
     result = {
         "bench": "sim_rtf", "scene": args.scene, "sim_seconds": args.seconds, "repeats": args.repeats,
         "timestep": dt, "cases": rows, "render_ms_320x240": renders,
         "camera_rates_hz": {"head_rgbd": HEAD_HZ, "wrist_rgb": WRIST_HZ},
         "overhead": overhead, "rtf_default_cameras": rtf_cams,
         "targets": {"overhead_max": TARGET_OVERHEAD, "rtf_default_cameras_min": TARGET_RTF_CAMERAS},
-        "pass": {"overhead": ok_overhead, "rtf_default_cameras": ok_rtf},
+        "pass": {"overhead": ok_overhead, "rtf_default_cameras": ok_rtf,
+                 "bridge_overhead": ok_bridge_overhead, "bridge_rtf_default_cameras": ok_bridge_rtf},
+        "bridge": {**bridge, "camera_sizes": {"head": [CAM_W, CAM_H],
+                                              "wrist": [BRIDGE_WRIST_W, BRIDGE_WRIST_H]},
+                   "targets": {"overhead_max_idle_cpu": TARGET_OVERHEAD,
+                               "rtf_default_cameras_min": TARGET_RTF_CAMERAS}},
         "machine": {"python": platform.python_version(), "mujoco": mujoco.__version__,
                     "cpus": os.cpu_count(), "loadavg": os.getloadavg()},
         "unix_time": time.time(),
@@ -230,7 +472,7 @@ def main(argv: list[str] | None = None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))
     print(f"wrote {out}")
-    return 0 if ok_overhead and ok_rtf else 1
+    return 0 if ok_overhead and ok_rtf and ok_bridge_overhead and ok_bridge_rtf else 1
 
 
 if __name__ == "__main__":

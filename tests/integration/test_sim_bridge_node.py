@@ -1,0 +1,272 @@
+"""The sim_bridge node over real Zenoh: states, cameras and clock out; commands in; bad
+commands refused with a Fault while the arm holds; the command watchdog; garbage survived."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from protocol import baxter  # noqa: E402
+from protocol.arrays import NDArray  # noqa: E402
+from protocol.messages import (  # noqa: E402
+    Fault,
+    GripperCommand,
+    JointCommand,
+    JointState,
+    PuppetState,
+)
+from services.runtime import Node  # noqa: E402
+from sim_bridge import cameras  # noqa: E402
+from sim_bridge.node import SimBridgeConfig, SimBridgeNode  # noqa: E402
+from sim_bridge.robot import MujocoRobot  # noqa: E402
+from sim_bridge.sim_tools import scripted_targets  # noqa: E402
+from tests.helpers import running  # noqa: E402
+
+RIGHT = list(baxter.arm_joint_names("right"))
+NEUTRAL = np.array([0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0])  # the scenes' home keyframe
+
+
+class Probe(Node):
+    """Plays the executor: sends commands, watches everything the bridge says."""
+
+    kind = "probe"
+    inputs = ("*",)
+    outputs = ("*",)
+
+    async def setup(self) -> None:
+        k = self.keys
+        self.cmd = {arm: self.publisher(k.cmd_joints(arm)) for arm in ("right", "left", "middle")}
+        self.grip = self.publisher(k.cmd_gripper("right"))
+        self.puppet = self.publisher(k.puppet)
+        self.js = self.subscribe(k.joint_states, delivery="latest")
+        self.ep = self.subscribe(k.endpoint("right"), delivery="latest")
+        self.ep_left = self.subscribe(k.endpoint("left"), delivery="latest")
+        self.rgb = self.subscribe(k.camera("head_camera", "rgb"), delivery="latest")
+        self.depth = self.subscribe(k.camera("head_camera", "depth"), delivery="latest")
+        self.truth = self.subscribe(k.truth, delivery="latest")
+        self.clock = self.subscribe(k.clock, delivery="latest")
+        self.health_in = self.subscribe(k.health("sim_bridge"), delivery="latest")
+        self.faults = self.subscribe(k.fault("sim_bridge"), delivery="fifo")
+        self.counts: dict[str, int] = {}
+        for expr in (k.joint_states, k.pattern("endpoint"), k.clock):
+            self.subscribe_raw(expr, self._count)
+
+    def _count(self, key: str, payload: bytes) -> None:
+        self.counts[key] = self.counts.get(key, 0) + 1
+
+    def command(self, q: np.ndarray, arm: str = "right", names: list[str] | None = None,
+                key_arm: str | None = None) -> None:
+        names = names or list(baxter.arm_joint_names(arm))
+        self.cmd[key_arm or arm].put(JointCommand(arm=arm, names=names, positions=NDArray.of(q)))
+
+    async def right_q(self) -> tuple[np.ndarray, JointState]:
+        """The newest right-arm joint angles (waits for a state not seen yet)."""
+        _, js = await asyncio.wait_for(self.js.get(), 2)
+        return js.position.numpy()[:7].copy(), js
+
+    async def fault(self, timeout: float = 2.0) -> Fault:
+        _, f = await asyncio.wait_for(self.faults.get(), timeout)
+        return f
+
+
+async def _refused_and_holds(probe: Probe, send_bad, code: str, *words: str) -> None:
+    """Start a long move, send a bad command mid-way: a Fault names the problem and the arm
+    stops short of the goal."""
+    q0, _ = await probe.right_q()
+    goal = q0.copy()
+    goal[0] = -1.2 if q0[0] > 0 else 1.2
+    probe.command(goal)
+    await asyncio.sleep(0.2)
+    send_bad()
+    fault = await probe.fault()
+    assert fault.code == code, fault
+    for w in words:
+        assert w in fault.message, fault.message
+    await asyncio.sleep(0.6)  # a hold at speed rings for ~0.5 s (Simulator.hold: a hard stop)
+    qa, _ = await probe.right_q()
+    await asyncio.sleep(0.2)
+    qb, _ = await probe.right_q()
+    assert abs(qb[0] - qa[0]) < 2e-3, "the arm kept moving after the refusal"
+    assert abs(qb[0] - goal[0]) > 0.3, "the arm went on to the goal"
+
+
+async def test_bridge_moves_publishes_refuses_and_holds(bus) -> None:
+    bridge = SimBridgeNode(SimBridgeConfig(speed=1.0), bus)
+    probe = Probe(bus=bus)
+    async with running(bridge, probe):
+        # States arrive, stamped with sim time; the arm starts at the home pose.
+        q, js = await probe.right_q()
+        np.testing.assert_allclose(q, NEUTRAL, atol=2e-3)
+        assert js.names[:7] == RIGHT and 0 < js.header.stamp_ns < 30e9
+
+        # Rates over 1.5 wall seconds (speed 1): states, endpoints and clock at ~100 Hz.
+        c0, t0 = dict(probe.counts), time.monotonic()
+        await asyncio.sleep(1.5)
+        dt = time.monotonic() - t0
+        k = probe.keys
+        for key in (k.joint_states, k.endpoint("right"), k.endpoint("left"), k.clock):
+            rate = (probe.counts.get(key, 0) - c0.get(key, 0)) / dt
+            assert 75 <= rate <= 125, f"{key}: {rate:.0f} Hz"
+
+        # The clock: sim time in the stamp, a real-time factor near 1.
+        _, clock = await asyncio.wait_for(probe.clock.get(), 2)
+        assert clock.header.stamp_ns > 1e9 and 0.8 < clock.real_time_factor < 1.2
+
+        # Endpoint: hand pose in the base frame matches FK of the measured angles.
+        _, ep = await asyncio.wait_for(probe.ep.get(), 2)
+        q, _ = await probe.right_q()
+        fk = baxter.forward_kinematics("right", q)
+        np.testing.assert_allclose(ep.position, fk[:3, 3], atol=5e-3)
+        assert ep.header.frame_id == "base" and abs(np.linalg.norm(ep.force)) < 1.0
+        assert ep.gripper_opening == pytest.approx(0.088, abs=1e-3)  # open: 8 mm + 2 x 40 mm
+        _, left = await asyncio.wait_for(probe.ep_left.get(), 2)
+        assert left.arm == "left" and left.position[1] > 0.3  # the robot's left: +y
+
+        # Head camera: size, intrinsics (fovy 60 deg), encodings, a camera pose, sane depth.
+        _, rgb = await asyncio.wait_for(probe.rgb.get(), 2)
+        _, depth = await asyncio.wait_for(probe.depth.get(), 2)
+        want = cameras.intrinsics_from_fovy(60.0, 320, 240)
+        for frame in (rgb, depth):
+            assert (frame.width, frame.height) == (320, 240)
+            assert (frame.fx, frame.fy, frame.cx, frame.cy) == pytest.approx(
+                (want.fx, want.fy, want.cx, want.cy))
+            assert np.linalg.norm(frame.orientation) == pytest.approx(1.0)
+            assert frame.position[2] > 0.5  # on the mast above the torso
+        assert rgb.encoding == "rgb8" and depth.encoding == "32FC1"
+        # Block A (red) from the truth projects, with the published intrinsics and pose, onto
+        # red pixels whose depth is that of the block (its top face: a little nearer).
+        _, truth = await asyncio.wait_for(probe.truth.get(), 2)
+        block_a = next(o for o in truth.objects if o.name == "block_a")
+        uv, z = cameras.project(np.array([block_a.position]), want, np.array(depth.position),
+                                np.array(depth.orientation))
+        u, v = (int(round(c)) for c in uv[0])
+        img = np.frombuffer(rgb.data, np.uint8).reshape(240, 320, 3).astype(int)
+        assert img[v, u, 0] > img[v, u, 1] + 40 and img[v, u, 0] > img[v, u, 2] + 40, img[v, u]
+        d = np.frombuffer(depth.data, "<f4").reshape(240, 320)
+        assert -0.03 < float(d[v, u]) - float(z[0]) < 0.0, (d[v, u], z)
+
+        # A streamed joint command moves the arm; joint states report it.
+        goal = NEUTRAL.copy()
+        goal[0], goal[3] = 0.4, 1.0
+        for _ in range(40):
+            probe.command(goal)
+            await asyncio.sleep(0.02)
+        await asyncio.sleep(0.3)
+        q, _ = await probe.right_q()
+        np.testing.assert_allclose(q, goal, atol=5e-3)
+
+        # The gripper closes (nothing between the pads).
+        probe.grip.put(GripperCommand(arm="right", command="close"))
+        await asyncio.sleep(0.5)
+        _, ep = await asyncio.wait_for(probe.ep.get(), 2)
+        assert ep.gripper_opening < 0.012
+
+        # Bad commands: refused with a Fault naming the problem; the arm holds.
+        bad_names = RIGHT[:6] + ["right_x9"]
+        await _refused_and_holds(probe, lambda: probe.command(goal, names=bad_names),
+                                 "bad_joint_names", "right_x9", "right_w2")
+        beyond = goal.copy()
+        beyond[1] = 1.5
+        await _refused_and_holds(probe, lambda: probe.command(beyond), "beyond_limits",
+                                 "right_s1", "1.5000")
+        await _refused_and_holds(probe, lambda: probe.command(goal, arm="left", key_arm="right"),
+                                 "wrong_arm", "'left'")
+        probe.command(goal, arm="right", key_arm="middle")  # no such arm: nothing to hold
+        fault = await probe.fault()
+        assert fault.code == "wrong_arm" and "'middle'" in fault.message
+
+        # Garbage on a command key: counted in health, a Fault, the arm holds, node lives on.
+        await _refused_and_holds(
+            probe, lambda: probe.session.put(probe.keys.cmd_joints("right"), b"\x93garbage"),
+            "bad_payload", "undecodable")
+        await asyncio.sleep(1.1)  # the next health report
+        _, health = await asyncio.wait_for(probe.health_in.get(), 3)
+        assert health.decode_errors.get(probe.keys.cmd_joints("right")) == 1
+
+        # Watchdog: one far goal and then silence; 0.5 s later the moving arm holds.
+        q0, _ = await probe.right_q()
+        far = q0.copy()
+        far[0] = -1.5 if q0[0] > 0 else 1.5
+        probe.command(far)
+        t_cmd = time.monotonic()
+        fault = await probe.fault(3.0)
+        waited = time.monotonic() - t_cmd
+        assert fault.code == "command_timeout" and "right" in fault.message
+        assert 0.4 < waited < 1.0, waited
+        await asyncio.sleep(0.6)
+        qa, _ = await probe.right_q()
+        await asyncio.sleep(0.2)
+        qb, _ = await probe.right_q()
+        assert abs(qb[0] - qa[0]) < 2e-3 and abs(qb[0] - far[0]) > 0.2
+
+        assert probe.faults._queue.empty(), "unexpected extra faults"
+    assert bridge.stats["holds"] >= 5
+    assert 0.9 < bridge.stats["rtf"] < 1.1
+
+
+async def test_teach_scene_puppet_and_truth_fast(bus) -> None:
+    bridge = SimBridgeNode(SimBridgeConfig(scene="teach", fast=True, head_rate_hz=0,
+                                           wrist_rate_hz=0, truth_rate_hz=50), bus)
+    probe = Probe(bus=bus)
+    block = [1.0, 0.1, -0.05]
+    hand = [1.05, 0.12, 0.0]
+    async with running(bridge, probe):
+        probe.puppet.put(PuppetState(names=["HandRight", "head"],
+                                     points=NDArray.of(np.array([hand, [1.3, 0.0, 0.5]])),
+                                     grasping=True, block_position=block))
+        for _ in range(100):
+            _, truth = await asyncio.wait_for(probe.truth.get(), 2)
+            poses = {o.name: o for o in truth.objects}
+            if np.allclose(poses["teacher_block"].position, block, atol=1e-9):
+                break
+        np.testing.assert_allclose(poses["teacher_block"].position, block, atol=1e-9)
+        np.testing.assert_allclose(poses["puppet_hand_right"].position, hand, atol=1e-9)
+        np.testing.assert_allclose(poses["puppet_head"].position, [1.3, 0.0, 0.5], atol=1e-9)
+        # As fast as possible: sim time runs well ahead of the wall clock.
+        await asyncio.sleep(0.5)
+        _, js = await asyncio.wait_for(probe.js.get(), 2)
+        assert js.header.stamp_ns * 1e-9 > 1.5
+    assert bridge.stats["rtf"] > 2.0
+
+
+def test_mujoco_robot_agrees_with_simulator() -> None:
+    """The bridge's fast state readout equals the Simulator's own methods (moving arms,
+    a closed gripper, wrench under motion)."""
+    robot = MujocoRobot("assembly")
+    robot.connect()
+    try:
+        sim = robot.sim
+        for i in range(200):
+            for arm in baxter.ARMS:
+                robot.send_joint_targets(arm, scripted_targets(arm, i * 0.01))
+            robot.step(10)
+        robot.send_gripper("right", "position", 0.03)
+        robot.step(100)
+        js, ref = robot.read_joints(), sim.joint_state()
+        assert js.names == ref.names
+        for a, b in ((js.positions, ref.positions), (js.velocities, ref.velocities),
+                     (js.efforts, ref.efforts)):
+            np.testing.assert_array_equal(a, b)
+        for arm, ep in robot.read_endpoints().items():
+            pose, wh, wb = sim.hand_pose(arm), sim.wrist_wrench(arm), sim.wrist_wrench(arm, "base")
+            np.testing.assert_allclose(ep.position, pose.position, atol=1e-12)
+            np.testing.assert_allclose(ep.quaternion, pose.quaternion, atol=1e-12)
+            np.testing.assert_allclose(ep.force_hand, wh.force, atol=1e-9)
+            np.testing.assert_allclose(ep.torque_hand, wh.torque, atol=1e-9)
+            np.testing.assert_allclose(ep.force, wb.force, atol=1e-9)
+            np.testing.assert_allclose(ep.torque, wb.torque, atol=1e-9)
+            assert abs(np.linalg.norm(wh.force)) > 1e-3  # the arms move: a real test
+            assert ep.gripper_opening == pytest.approx(0.008 + 2 * sim.gripper_opening(arm))
+        assert robot.read_endpoints()["right"].gripper_opening == pytest.approx(0.03, abs=2e-3)
+        truth = robot.truth()
+        for name, pose in sim.object_poses().items():
+            np.testing.assert_allclose(truth[name][0], pose.position, atol=1e-12)
+            np.testing.assert_allclose(truth[name][1], pose.quaternion, atol=1e-12)
+    finally:
+        robot.disconnect()
