@@ -61,11 +61,13 @@ class Watcher:
         self.force_log: list[tuple[float, str, float]] = []  # (t, state, |force z|)
         self.state = ""
         self.alive: set[str] = set()
+        self.last_objects: tuple[float, set[str]] = (0.0, set())
         k = self.keys
         self._subs = [
             self.session.declare_subscriber(k.task_status, self._on(m.TaskStatus, self._status)),
             self.session.declare_subscriber(k.truth, self._on(m.SimTruth, self._truth)),
             self.session.declare_subscriber(k.endpoint("right"), self._on(m.EndpointState, self._force)),
+            self.session.declare_subscriber(k.objects, self._on(m.ObjectDetections, self._objects)),
             self.session.liveliness().declare_subscriber(k.pattern("alive"), self._live, history=True),
         ]
         self.pub_cmd = self.session.declare_publisher(k.task_cmd)
@@ -78,9 +80,25 @@ class Watcher:
         return cb
 
     def _status(self, msg: m.TaskStatus) -> None:
-        if msg.trigger != "heartbeat" and msg.state != self.state or msg.cause:
-            self.status.put(msg)
+        if msg.detail.get("repeat") or msg.trigger == "startup":
+            return  # the once-a-second repeat for late joiners, not a transition
+        self.status.put(msg)
         self.state = msg.state
+
+    def _objects(self, msg: m.ObjectDetections) -> None:
+        with self.lock:
+            self.last_objects = (time.monotonic(), {o.label for o in msg.objects})
+
+    def wait_objects(self, labels: set[str], since: float, timeout: float) -> bool:
+        """Wait for a detection made after ``since`` (monotonic) that has all ``labels``."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self.lock:
+                t, seen = self.last_objects
+            if t > since and labels <= seen:
+                return True
+            time.sleep(0.05)
+        return False
 
     def _truth(self, msg: m.SimTruth) -> None:
         with self.lock:
@@ -189,11 +207,14 @@ class Demo:
             self.progress(f"learned from {self.summary['n_demos']} demonstrations; "
                           "switching to the assembly table")
             self.stop("teacher", "sim_bridge")
+            restarted = time.monotonic()
             self.start("sim_bridge", *self.sim_args("assembly"))
             missing = watcher.wait_alive({"sim_bridge"}, 60)
             if missing:
                 return self.fail("simulator did not come back for reproduction")
-            time.sleep(1.0)  # let perception see the new table
+            if not watcher.wait_objects({"block_a", "block_b"}, restarted, 60):
+                return self.fail("perception did not see blocks A and B on the assembly table")
+            time.sleep(0.5)
             watcher.command("reproduce")
             ok, cause = self.follow(watcher, until={"done"}, phase="reproduce")
             self.evaluate(watcher)
@@ -264,24 +285,36 @@ class Demo:
         self.summary["seated"] = ok
 
     def metrics_and_plots(self) -> None:
+        """M1/M2/M3 of the learned trajectory against the stored demonstrations (on the
+        model's normalised time grid, in seconds of the mean demo), and the plots."""
         from services.learner import metrics as lm
+        from services.learner.gmm import GMMParams
+        from services.learner.gmr import GMR
+        from services.learner.resample import DemoArrays, stack
         from services.learner.store import DemoStore
 
         store = DemoStore(self.opt.out / "data")
-        demos = [store.load_demo(d) for d in store.list_demos()]
         models = store.list_models()
-        if not demos or not models:
+        if not models:
             return
         model = store.load_model(models[0])
+        params = GMMParams.from_skill_model(model)
+        joints = list(model.variables[1:])
+        demos = []
+        for demo_id in store.list_demos():
+            d = store.load_demo(demo_id)
+            cols = [d.joint_names.index(j) for j in joints]
+            demos.append(DemoArrays(demo_id, d.times.numpy(), d.positions.numpy()[:, cols], joints))
+        stacked = stack(demos, 100, time="normalised")
+        u = np.linspace(0.0, 1.0, 100)
+        mean, _ = GMR.from_params(params).predict(u)
+        seconds = u * float(np.mean(stacked.durations))
+        grid = list(stacked.demos()[:, :, 1:])
         self.summary["n_states"] = model.n_states
-        try:
-            self.summary["metrics"] = lm.summary_against_model(model, demos)
-        except AttributeError:
-            self.summary["metrics"] = {}
-        plot = self.opt.out / "data" / "plots"
-        if plot.is_dir():
-            for png in plot.glob("*.png"):
-                shutil.copy(png, self.opt.out / f"learned_{png.name}")
+        self.summary["metrics"] = {k: round(float(v), 5)
+                                   for k, v in lm.summary(mean, seconds, grid).items()}
+        for png in (self.opt.out / "data" / "plots").glob("*.png"):
+            shutil.copy(png, self.opt.out / f"learned_{png.name}")
 
     def write_summary(self) -> None:
         self.summary["stages"] = self.stages
