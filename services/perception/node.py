@@ -19,6 +19,8 @@ from services.perception.color_tracker import (
 from services.runtime import Node, NodeConfig
 from sim_bridge.cameras import Intrinsics
 
+CLOCK_RESET_NS = 1_000_000_000  # stamps this far behind the last used ones: a new clock
+
 
 @dataclass
 class PerceptionConfig(NodeConfig):
@@ -124,6 +126,9 @@ class PerceptionNode(Node):
         if rgb is None or depth is None:
             return None
         t_rgb, t_depth = rgb.header.stamp_ns, depth.header.stamp_ns
+        if max(t_rgb, t_depth) < min(self.used.values()) - CLOCK_RESET_NS:
+            # The camera's clock went back (a restarted simulator): start pairing afresh.
+            self.used = {self.rgb_key: -1, self.depth_key: -1}
         if t_rgb <= self.used[self.rgb_key] or t_depth <= self.used[self.depth_key]:
             return None  # one of them was already used: wait for its successor
         if abs(t_rgb - t_depth) > self.config.max_pair_skew_s * 1e9:
