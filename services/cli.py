@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "services.mapper.commands",
     "services.learner.commands",
     "sim_bridge.commands",
+    "services.teach",
     "services.demo",
     "services.wiring",
 )

@@ -191,7 +191,10 @@ class Demo:
             self.start("perception")
             self.start("executor")
             self.start("learner", "--data-dir", str(data), "--seed", str(opt.seed), "--plot", "true")
-            self.start("sequencer", "--demos-to-learn", str(opt.demos), "--auto-reproduce", "false")
+            # 10 cm: Kinect noise plus tracking error reach 3 cm and the hand holds the block
+            # 4-5 cm from its centre (measured with the synthetic teacher).
+            self.start("sequencer", "--demos-to-learn", str(opt.demos), "--auto-reproduce", "false",
+                       "--grasp-distance-m", "0.10")
             self.start("teacher", "--demos", str(opt.demos), "--seed", str(opt.seed))
             needed = {"recorder", "sim_bridge", "smoother", "mapper", "perception", "executor",
                       "learner", "sequencer", "teacher"}

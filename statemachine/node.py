@@ -97,6 +97,7 @@ class SequencerConfig(NodeConfig):
     hand_joint: str = "HandRight"  # skeleton joint the segmenter follows
     min_tracking_state: int = 1  # lowest joint tracking state used (1 inferred, 2 tracked)
     object_label: str = "block_a"  # the teacher's block
+    track_gate_m: float = 0.15  # a blob this close to the last block position is the block
     target_label: str = "block_b"  # the block it is placed on
     status_period_s: float = 1.0  # current status is repeated this often for late joiners
     use_sim_clock: bool = True  # state timers count sim time while a clock is published
@@ -358,8 +359,27 @@ class SequencerNode(Node):
         age = abs(frame.header.stamp_ns - det.header.stamp_ns) * 1e-9
         if c.max_object_age_s and age > c.max_object_age_s:
             return hand, None, None
-        pos = {o.label: np.asarray(o.position) for o in det.objects}
-        return hand, pos.get(c.object_label), pos.get(c.target_label)
+        blocks = [np.asarray(o.position) for o in det.objects if o.label == c.object_label]
+        targets = [np.asarray(o.position) for o in det.objects if o.label == c.target_label]
+        return hand, self._pick_block(blocks, hand), (targets[0] if targets else None)
+
+    def _pick_block(self, candidates: list[np.ndarray], hand: np.ndarray | None
+                    ) -> np.ndarray | None:
+        """The teacher's block among same-coloured blobs (parts of Baxter are red too): the
+        one nearest the last pick while within the gate, else the one nearest the hand,
+        else the largest (perception lists blobs largest first)."""
+        if not candidates:
+            return None
+        last = getattr(self, "_last_block", None)
+        pick = None
+        if last is not None:
+            d = [float(np.linalg.norm(p - last)) for p in candidates]
+            if min(d) < self.config.track_gate_m:
+                pick = candidates[int(np.argmin(d))]
+        if pick is None and hand is not None:
+            pick = min(candidates, key=lambda p: float(np.linalg.norm(p - hand)))
+        self._last_block = pick if pick is not None else candidates[0]
+        return self._last_block
 
     async def _on_segment(self, out: SegmentOutput, stamp: int) -> None:
         state = self.machine.state

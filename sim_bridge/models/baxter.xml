@@ -41,7 +41,8 @@
   </default>
 
   <asset>
-    <material name="baxter_red" rgba="0.62 0.06 0.05 1"/>
+    <!-- Baxter is red, but a desaturated red: the colour tracker must not take the arm for block A. -->
+    <material name="baxter_red" rgba="0.50 0.34 0.33 1"/>
     <material name="baxter_dark" rgba="0.12 0.12 0.13 1"/>
     <material name="baxter_grey" rgba="0.55 0.56 0.58 1"/>
     <material name="baxter_screen" rgba="0.1 0.3 0.6 1" emission="0.3"/>

@@ -66,7 +66,8 @@
     <material name="brick_blue" rgba="0.08 0.2 0.85 1"/>
     <material name="skin" rgba="0.86 0.68 0.56 1"/>
     <material name="shirt" rgba="0.2 0.45 0.3 1"/>
-    <material name="trousers" rgba="0.2 0.22 0.35 1"/>
+    <!-- Grey-brown, not navy: blue is block B's colour for the tracker. -->
+    <material name="trousers" rgba="0.30 0.27 0.24 1"/>
   </asset>
 
   <worldbody>
