@@ -62,12 +62,14 @@ class Watcher:
         self.state = ""
         self.alive: set[str] = set()
         self.last_objects: tuple[float, set[str]] = (0.0, set())
+        self.health: dict[str, m.Health] = {}
         k = self.keys
         self._subs = [
             self.session.declare_subscriber(k.task_status, self._on(m.TaskStatus, self._status)),
             self.session.declare_subscriber(k.truth, self._on(m.SimTruth, self._truth)),
             self.session.declare_subscriber(k.endpoint("right"), self._on(m.EndpointState, self._force)),
             self.session.declare_subscriber(k.objects, self._on(m.ObjectDetections, self._objects)),
+            self.session.declare_subscriber(k.pattern("health"), self._on(m.Health, self._health)),
             self.session.liveliness().declare_subscriber(k.pattern("alive"), self._live, history=True),
         ]
         self.pub_cmd = self.session.declare_publisher(k.task_cmd)
@@ -88,6 +90,26 @@ class Watcher:
     def _objects(self, msg: m.ObjectDetections) -> None:
         with self.lock:
             self.last_objects = (time.monotonic(), {o.label for o in msg.objects})
+
+    def _health(self, msg: m.Health) -> None:
+        with self.lock:
+            self.health[msg.node] = msg
+
+    def received(self, node: str, key: str) -> int:
+        with self.lock:
+            h = self.health.get(node)
+        return h.msgs_in.get(key, 0) if h else 0
+
+    def wait_receiving(self, nodes: list[str], key: str, timeout: float) -> list[str]:
+        """Wait until each node's health shows ``key`` arriving (counts growing): a restarted
+        peer needs a moment before every other peer has a link to it. Returns the laggards."""
+        base = {n: self.received(n, key) for n in nodes}
+        deadline = time.monotonic() + timeout
+        waiting = list(nodes)
+        while waiting and time.monotonic() < deadline:
+            time.sleep(0.2)
+            waiting = [n for n in waiting if self.received(n, key) <= base[n]]
+        return waiting
 
     def wait_objects(self, labels: set[str], since: float, timeout: float) -> bool:
         """Wait for a detection made after ``since`` (monotonic) that has all ``labels``."""
@@ -194,7 +216,11 @@ class Demo:
             # 10 cm: Kinect noise plus tracking error reach 3 cm and the hand holds the block
             # 4-5 cm from its centre (measured with the synthetic teacher).
             self.start("sequencer", "--demos-to-learn", str(opt.demos), "--auto-reproduce", "false",
-                       "--grasp-distance-m", "0.10")
+                       "--grasp-distance-m", "0.10",
+                       # The head camera loses the carried block behind the arm and gripper
+                       # for most of the transport, so "object lost" would be a false alarm
+                       # here; the executor still checks the grasp by finger opening.
+                       "--watch-object-states", "")
             self.start("teacher", "--demos", str(opt.demos), "--seed", str(opt.seed))
             needed = {"recorder", "sim_bridge", "smoother", "mapper", "perception", "executor",
                       "learner", "sequencer", "teacher"}
@@ -217,6 +243,9 @@ class Demo:
                 return self.fail("simulator did not come back for reproduction")
             if not watcher.wait_objects({"block_a", "block_b"}, restarted, 60):
                 return self.fail("perception did not see blocks A and B on the assembly table")
+            late = watcher.wait_receiving(["executor"], watcher.keys.joint_states, 30)
+            if late:
+                return self.fail(f"{', '.join(late)} not receiving the restarted simulator")
             time.sleep(0.5)
             watcher.command("reproduce")
             ok, cause = self.follow(watcher, until={"done"}, phase="reproduce")
