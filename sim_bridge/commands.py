@@ -8,26 +8,7 @@ import sys
 from pathlib import Path
 
 from services import config as cfg
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"{v} is not positive")
-    return v
-
-
-def _non_negative(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not v >= 0:
-        raise argparse.ArgumentTypeError(f"{v} is negative")
-    return v
+from services.argtypes import non_negative_float, positive_float
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
@@ -77,9 +58,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scene", default="assembly",
                    help="assembly, teach, grasp, or a path to an MJCF file (default assembly)")
     pace = p.add_mutually_exclusive_group()
-    pace.add_argument("--speed", type=_positive, help="speed factor (default 1 = real time)")
+    pace.add_argument("--speed", type=positive_float, help="speed factor (default 1 = real time)")
     pace.add_argument("--fast", action="store_true", help="as fast as possible")
-    p.add_argument("--duration", type=_positive, default=10.0,
+    p.add_argument("--duration", type=positive_float, default=10.0,
                    help="simulated seconds to run, or the video's length (default 10)")
     p.add_argument("--seed", type=int, default=0, help="seed of the block layout (default 0)")
     out = p.add_mutually_exclusive_group()
@@ -94,9 +75,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "format) as SkeletonFrames with their tracking states, frame 'kinect', at "
                     "--rate frames/s or with the recorded timestamps (--rate 0).")
     p.add_argument("file", help="the Kinect CSV file")
-    p.add_argument("--rate", type=_non_negative, default=30.0,
+    p.add_argument("--rate", type=non_negative_float, default=30.0,
                    help="frames per second; 0 = recorded timestamps (default 30)")
-    p.add_argument("--speed", type=_positive, default=1.0, help="playback speed factor (default 1)")
+    p.add_argument("--speed", type=positive_float, default=1.0, help="playback speed factor (default 1)")
     p.add_argument("--loop", action="store_true", help="play again from the start, until Ctrl-C")
     p.add_argument("--name", help="node instance name (default skeleton_replay)")
     add_bus_flags(p)

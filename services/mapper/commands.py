@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from protocol.baxter import ARMS
+from services.argtypes import positive_float, unit_float
 from services.mapper.skeleton_map import (
     MAPPED_JOINTS,
     REASON_TEXT,
@@ -21,7 +22,7 @@ from services.mapper.skeleton_map import (
     Reason,
     map_batch,
 )
-from services.smoother.commands import positive_float, read_input, unit_float
+from services.smoother.commands import read_input
 from services.smoother.holt import DEFAULT_ALPHA, DEFAULT_GAMMA, DEFAULT_MAX_GAP, smooth_recording
 
 COLUMNS = ("t",) + tuple(f"{arm}_{j}" for arm in ARMS for j in MAPPED_JOINTS)

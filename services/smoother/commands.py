@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from protocol.kinect import JOINT_INDEX, KINECT_JOINTS
+from services.argtypes import positive_float, unit_float
 from services.smoother.holt import DEFAULT_ALPHA, DEFAULT_GAMMA, DEFAULT_MAX_GAP, smooth_recording
 from services.smoother.tune import (
     DEFAULT_BOX,
@@ -32,28 +33,6 @@ from sim_bridge.kinect_csv import KinectCsvError, KinectRecording, read_kinect_c
 # Joints shown in the --plot heat maps when more are tuned (a figure row each).
 _PLOT_PRIORITY = ("HandRight", "HandLeft", "WristRight", "ElbowRight", "WristLeft", "ElbowLeft")
 _MAX_PLOT_ROWS = 6
-
-
-def unit_float(text: str) -> float:
-    """argparse type: a number in [0, 1]."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0.0 <= v <= 1.0:
-        raise argparse.ArgumentTypeError(f"{v} is not in [0, 1]")
-    return v
-
-
-def positive_float(text: str) -> float:
-    """argparse type: a number > 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not v > 0.0:
-        raise argparse.ArgumentTypeError(f"{v} is not positive")
-    return v
 
 
 def read_input(path: str, strict: bool) -> KinectRecording | None:
