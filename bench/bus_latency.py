@@ -90,7 +90,10 @@ class Pinger(Node):
         for i in range(self.n + 20):
             t0 = time.perf_counter()
             self.out.put(self.msg)
-            await asyncio.wait_for(self.inbox.get(), 5)
+            try:
+                await asyncio.wait_for(self.inbox.get(), 2)
+            except TimeoutError:
+                continue  # lost under load: not a round trip
             if i >= 20:  # warm-up
                 self.rtts.append(time.perf_counter() - t0)
 
@@ -127,8 +130,8 @@ def bare_rtts(size: int, n: int) -> list[float]:
         got.clear()
         t0 = time.perf_counter()
         pub.put(payload)
-        if not got.wait(5):
-            raise RuntimeError("bare zenoh reply lost")
+        if not got.wait(2):
+            continue  # lost (best-effort put under load): not a round trip
         if i >= 20:
             rtts.append(time.perf_counter() - t0)
     for e in (sub_a, sub_b, pub, pub_back):

@@ -212,7 +212,10 @@ class Demo:
             self.start("mapper")
             self.start("perception")
             self.start("executor")
-            self.start("learner", "--data-dir", str(data), "--seed", str(opt.seed), "--plot", "true")
+            # The synthetic teacher carries briskly (about 2 s); replayed that fast, the
+            # block can shift in the fingers, so the robot takes 8 s for the same path.
+            self.start("learner", "--data-dir", str(data), "--seed", str(opt.seed), "--plot", "true",
+                       "--duration-s", "8")
             # 10 cm: Kinect noise plus tracking error reach 3 cm and the hand holds the block
             # 4-5 cm from its centre (measured with the synthetic teacher).
             self.start("sequencer", "--demos-to-learn", str(opt.demos), "--auto-reproduce", "false",

@@ -1,0 +1,187 @@
+"""Teacher node: the synthetic teacher (sim_bridge/teacher.py) on the bus.
+
+Publishes what a Kinect reports (``sensors/skeleton/raw``, frame "kinect", 30 Hz with the
+occasional dropped frame) and the person's true body and block (``sim/puppet``, base frame)
+for the simulator's puppet; listens to ``robot/{arm}/endpoint`` to correct its arm when the
+robot lags or lands off. Frames are paced and stamped by the sim ``clock`` when one arrives
+within ``clock_wait_s`` (so a run faster than real time gives the same stamps), else by the
+wall clock. After ``demos`` demonstrations it stands at rest (still publishing, so a robot
+following it holds still) until stopped.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from protocol.arrays import NDArray
+from protocol.baxter import ARMS
+from protocol.messages import Clock, EndpointState, Header, PuppetState, SkeletonFrame
+from services.mapper.skeleton_map import DEFAULT_W1, MapperConfig
+from services.runtime import Node, NodeConfig
+from sim_bridge.teacher import (
+    HEAD_CAMERA_ORIENTATION,
+    HEAD_CAMERA_POSITION,
+    PUPPET_POINTS,
+    Task,
+    Teacher,
+    TeacherConfig,
+    TeacherFrame,
+)
+
+
+@dataclass
+class TeacherNodeConfig(NodeConfig):
+    seed: int = 0  # seeds the variability between demonstrations, the noise and the drops
+    demos: int = 3  # demonstrations to give, then stand at rest
+    pause_s: float = 2.0  # rest between demonstrations (s)
+    lead_in_s: float = 4.0  # before the first one: the robot is led from its start posture to rest (s)
+    arm: str = "right"  # robot arm the teaching drives (right, left)
+    mirror: bool = False  # the mapper's mirror mode: the person's other arm drives it
+    noise: bool = True  # Kinect noise, inferred joints, dropped frames (False: exact skeletons)
+    closed_loop: bool = True  # correct the arm from the robot's measured hand (endpoint)
+    block_a: list[float] = field(default_factory=list)  # A's centre, base frame (m); empty: the arm's default task
+    block_b: list[float] = field(default_factory=list)  # B's centre, base frame (m); empty: the arm's default task
+    w1: float = DEFAULT_W1  # the mapper's fixed W1 (must match the mapper node)
+    camera_position: list[float] = field(default_factory=lambda: list(HEAD_CAMERA_POSITION))  # Kinect (head camera optical frame) position, base frame
+    camera_orientation: list[float] = field(default_factory=lambda: list(HEAD_CAMERA_ORIENTATION))  # its quaternion w, x, y, z
+    clock_wait_s: float = 1.0  # wait this long for a sim clock before pacing by the wall clock
+    body_id: int = 1  # Kinect body id in the frames
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.arm not in ARMS:
+            raise ValueError(f"arm must be one of {ARMS}, got {self.arm!r}")
+        if self.demos < 0 or self.pause_s < 0 or self.lead_in_s < 0 or self.clock_wait_s < 0:
+            raise ValueError("demos, pause_s, lead_in_s and clock_wait_s must be >= 0")
+        for name, n in (("block_a", 3), ("block_b", 3), ("camera_position", 3),
+                        ("camera_orientation", 4)):
+            v = getattr(self, name)
+            if name.startswith("block") and not v:
+                continue
+            if len(v) != n or not all(math.isfinite(x) for x in v):
+                raise ValueError(f"{name} needs {n} finite numbers, got {v!r}")
+        self.teacher_config()  # validates the rest
+
+    def task(self) -> Task:
+        default = Task.default(self.arm)
+        return Task(self.arm, tuple(self.block_a) or default.block_a,  # type: ignore[arg-type]
+                    tuple(self.block_b) or default.block_b)  # type: ignore[arg-type]
+
+    def teacher_config(self) -> TeacherConfig:
+        return TeacherConfig(
+            seed=self.seed, noise=self.noise, closed_loop=self.closed_loop,
+            lead_in_s=self.lead_in_s, pause_s=self.pause_s,
+            camera_position=tuple(self.camera_position),  # type: ignore[arg-type]
+            camera_orientation=tuple(self.camera_orientation),  # type: ignore[arg-type]
+            mapper=MapperConfig(wrist=(0.0, self.w1, 0.0), mirror=self.mirror))
+
+
+class TeacherNode(Node):
+    """A synthetic person teaching "carry A onto B" through the skeleton mapping: raw Kinect
+    skeletons on sensors/skeleton/raw at 30 Hz, the true body and block on sim/puppet, and
+    closed-loop correction from robot/{arm}/endpoint."""
+
+    kind = "teacher"
+    Config = TeacherNodeConfig
+    inputs = ("endpoint", "clock")
+    outputs = ("skeleton_raw", "puppet")
+    config: TeacherNodeConfig
+
+    def __init__(self, config: TeacherNodeConfig | None = None, bus=None) -> None:
+        super().__init__(config, bus)
+        c = self.config
+        self.teacher = Teacher(c.task(), c.teacher_config(), demos=c.demos)
+        self.t0_ns: int | None = None  # stamp of teacher time 0
+        self.sim_clock = False
+        self.frames_published = 0
+        self.last_frame: TeacherFrame | None = None
+        self._clock_ns: int | None = None
+        self._clock_event = asyncio.Event()
+        self._reported = 0
+
+    async def setup(self) -> None:
+        self._clock_event = asyncio.Event()
+        self.skeleton_out = self.publisher(self.keys.skeleton_raw, express=True)
+        self.puppet_out = self.publisher(self.keys.puppet)
+        self.subscribe(self.keys.clock, self.on_clock)
+        self.subscribe(self.keys.endpoint(self.config.arm), self.on_endpoint)
+
+    # ------------------------------------------------------------------ inputs
+    def on_clock(self, key: str, msg: Clock) -> None:
+        self._clock_ns = msg.header.stamp_ns
+        self._clock_event.set()
+
+    def on_endpoint(self, key: str, msg: EndpointState) -> None:
+        if self.t0_ns is None or msg.arm != self.config.arm:
+            return
+        self.teacher.feedback(self.teacher_time(msg.header.stamp_ns), np.asarray(msg.position))
+
+    def teacher_time(self, stamp_ns: int) -> float:
+        """Teacher seconds of a stamp on the run's clock."""
+        assert self.t0_ns is not None
+        return (stamp_ns - self.t0_ns) * 1e-9
+
+    def stamp_of(self, t: float) -> int:
+        """The stamp (ns) of teacher time ``t``."""
+        assert self.t0_ns is not None
+        return self.t0_ns + int(round(t * 1e9))
+
+    # ------------------------------------------------------------------ the loop
+    async def main(self) -> None:
+        # Planning costs about a second per demonstration: off the event loop.
+        await asyncio.to_thread(self.teacher.plan_all)
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._clock_event.wait(), self.config.clock_wait_s)
+        self.sim_clock = self._clock_ns is not None
+        self.t0_ns = self._clock_ns if self.sim_clock else time.time_ns()
+        self.log.info("teaching %d demonstrations (seed %d, %s clock, closed loop %s)",
+                      self.config.demos, self.config.seed, "sim" if self.sim_clock else "wall",
+                      "on" if self.config.closed_loop else "off")
+        while True:
+            await self._wait_until(self.stamp_of(self.teacher.next_time))
+            frame = self.teacher.step()
+            self._publish(frame)
+            self._report()
+
+    async def _wait_until(self, stamp_ns: int) -> None:
+        if not self.sim_clock:
+            delay = (stamp_ns - time.time_ns()) * 1e-9
+            if delay > 0:
+                await asyncio.sleep(delay)
+            return
+        while self._clock_ns is None or self._clock_ns < stamp_ns:
+            self._clock_event.clear()
+            await self._clock_event.wait()
+
+    def _publish(self, frame: TeacherFrame) -> None:
+        stamp = self.stamp_of(frame.t)
+        points = frame.puppet_points()
+        block = frame.block_base
+        self.puppet_out.put(PuppetState(
+            header=Header(stamp_ns=stamp, frame_id="base"), names=list(PUPPET_POINTS),
+            points=NDArray.of(np.stack([points[k] for k in PUPPET_POINTS])),
+            grasping=frame.grasping,
+            block_position=[float(v) for v in block] if np.all(np.isfinite(block)) else None))
+        self.last_frame = frame
+        if frame.dropped:
+            return  # the Kinect lost this one: a 67 ms gap, as on the real recordings
+        self.skeleton_out.put(SkeletonFrame(
+            header=Header(stamp_ns=stamp, frame_id="kinect"), positions=NDArray.of(frame.positions),
+            states=NDArray.of(frame.states), body_id=self.config.body_id))
+        self.frames_published += 1
+
+    def _report(self) -> None:
+        """Log each demonstration's ground truth once it is over."""
+        truth = self.teacher.truth
+        while self._reported < len(truth) and self.teacher.next_time > truth[self._reported].t_end:
+            tr = truth[self._reported]
+            self.log.info("demo %d truth: contact %.3f s, grasp %.3f, lift %.3f, placed %.3f, "
+                          "release %.3f (teacher time)", tr.index, tr.contact, tr.grasp, tr.lift,
+                          tr.placed, tr.release)
+            self._reported += 1

@@ -1,0 +1,218 @@
+"""A synthetic teaching session over real Zenoh: simulator (scene_teach), teacher, smoother,
+mapper, executor in follow mode, perception and the segmenter, as in `lfd teach`.
+
+Each demonstration must give exactly one start and one end, each within 3 frames of the
+teacher's ground truth (start: the hand reaches the block, end: the block is set down on the
+target), and the simulated robot must follow the teacher: its hand's distance from the
+teacher's intended robot-hand path is measured and printed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import numpy as np
+import pytest
+
+from protocol.messages import EndpointState
+from services import teach
+from services.runtime import Node
+
+DEMOS = 3
+FRAME_S = 1.0 / 30.0
+
+
+class ForceProbe(Node):
+    """Records the wrist force: the followed arm must not hit the table."""
+
+    kind = "force_probe"
+    inputs = ("endpoint",)
+
+    async def setup(self) -> None:
+        self.forces: list[float] = []
+        self.samples: list[tuple[int, float, list[float]]] = []  # (stamp, |force|, hand)
+        self.subscribe(self.keys.endpoint("right"), self.on_endpoint, delivery="fifo")
+
+    def on_endpoint(self, key: str, msg: EndpointState) -> None:
+        force = float(np.linalg.norm(msg.force))
+        self.forces.append(force)
+        self.samples.append((msg.header.stamp_ns, force, list(msg.position)))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+async def test_teaching_session_is_segmented_and_followed(bus) -> None:
+    try:
+        for name in teach.MODULES:
+            teach.node_class(name)
+    except teach.MissingNodeError as err:
+        print(f"skipping: {err}")
+        pytest.skip(str(err))
+    lines: list[str] = []
+    opt = teach.TeachOptions(demos=DEMOS, seed=1, timeout_s=300.0)
+    probe = ForceProbe(bus=bus)
+    probe_task = asyncio.create_task(probe.run(install_signals=False))
+    try:
+        code, nodes = await teach.run_session(opt, bus, printer=lines.append)
+    finally:
+        probe.stop()
+        await probe_task
+    print("\n".join(lines))
+    teacher_node = nodes["teacher"]
+    truth = teacher_node.teacher.truth
+    segments = nodes["driver"].segments  # as received over Zenoh on task/segment
+    assert code == 0, "\n".join(lines)
+    assert len(truth) >= DEMOS
+
+    starts = [s for s in segments if s.event == "start"]
+    ends = [s for s in segments if s.event != "start"]
+    assert [s.event for s in segments] == ["start", "end"] * DEMOS, [
+        (s.event, s.reason) for s in segments]
+    report = []
+    for k in range(DEMOS):
+        tr = truth[k]
+        start = teacher_node.teacher_time(starts[k].start_stamp_ns)
+        end = teacher_node.teacher_time(ends[k].end_stamp_ns)
+        d_start, d_end = (start - tr.contact) / FRAME_S, (end - tr.placed) / FRAME_S
+        report.append(f"demo {k}: start {d_start:+.1f} frames from contact, end {d_end:+.1f} "
+                      f"frames from placed ({ends[k].reason})")
+        assert abs(d_start) <= 3.0, report[-1]
+        assert abs(d_end) <= 3.0, report[-1]
+        assert ends[k].reason == "placed"
+
+    # The robot follows: hand vs the teacher's intended path, during the demonstrations.
+    t, err = np.array(teacher_node.teacher.feedback_log).T
+    during = np.array([teacher_node.teacher.active(float(x))[0] >= 0 for x in t])
+    err = err[during]
+    rms, p95 = math.sqrt(float(np.mean(err**2))), float(np.percentile(err, 95))
+    report.append(f"robot hand tracking error: RMS {rms * 1000:.1f} mm, p95 {p95 * 1000:.1f} mm, "
+                  f"max {err.max() * 1000:.1f} mm over {err.size} endpoint samples; lag "
+                  f"estimated {teacher_node.teacher.lag_estimate:.2f} s, lead "
+                  f"{teacher_node.teacher.lead:.2f} s")
+    report.append(f"peak wrist force {max(probe.forces):.1f} N over {len(probe.forces)} samples")
+    for stamp, force, hand in probe.samples:
+        if force > 20.0 and teacher_node.t0_ns is not None:
+            t_s = teacher_node.teacher_time(stamp)
+            report.append(f"  {force:.0f} N at {t_s:.2f} s ({teacher_node.teacher.intended(t_s)[1]}), "
+                          f"hand {np.round(hand, 3)}, intended "
+                          f"{np.round(teacher_node.teacher.intended_hand(t_s), 3)}")
+    print("\n".join(report))
+    assert err.size > 500
+    assert len(probe.forces) > 1000 and max(probe.forces) < 20.0, "the gripper touched something"
+    assert rms < 0.05 and p95 < 0.09
+
+
+# --------------------------------------------------------------------------- node level
+
+
+class ClockAndProbe(Node):
+    """Publishes a sim clock (10 ms ticks, as fast as the loop goes) and records what the
+    teacher publishes."""
+
+    kind = "clock_probe"
+    inputs = ("skeleton_raw", "puppet")
+    outputs = ("clock",)
+
+    async def setup(self) -> None:
+        self.clock_out = self.publisher(self.keys.clock)
+        self.frames = self.subscribe(self.keys.skeleton_raw, delivery="fifo")
+        self.puppets = self.subscribe(self.keys.puppet, delivery="fifo")
+
+
+async def test_teacher_node_paces_and_stamps_by_the_sim_clock(bus) -> None:
+    from protocol.messages import Clock, Header
+    from sim_bridge.teacher_node import TeacherNode, TeacherNodeConfig
+    from tests.helpers import running
+
+    probe = ClockAndProbe(bus=bus)
+    teacher = TeacherNode(TeacherNodeConfig(demos=1, seed=3, clock_wait_s=5.0), bus)
+    t0 = 5_000_000_000
+    async with running(probe, teacher, settle_s=0.1):
+        for _ in range(500):  # planning first (about a second)
+            if teacher.teacher.starts:
+                break
+            await asyncio.sleep(0.01)
+        # Sim time runs 4x faster than the wall clock here: the teacher must follow it.
+        for k in range(1, 301):
+            probe.clock_out.put(Clock(header=Header(stamp_ns=t0 + k * 10_000_000)))
+            await asyncio.sleep(0.0025)
+        await asyncio.sleep(0.3)
+    frames = []
+    while not probe.frames._queue.empty():
+        frames.append(probe.frames._queue.get_nowait()[1])
+    assert teacher.sim_clock and t0 < teacher.t0_ns <= t0 + 100_000_000
+    stamps = np.array([f.header.stamp_ns for f in frames])
+    assert stamps.min() == teacher.t0_ns  # teacher time 0 is the first clock it saw
+    assert stamps.max() <= t0 + 300 * 10_000_000  # never ahead of the clock
+    gaps = np.diff(stamps) * 1e-9
+    assert len(frames) >= 80 and np.all(gaps > 0.03) and np.all(gaps < 0.07)
+    assert all(f.header.frame_id == "kinect" for f in frames)
+    assert all(f.positions.numpy().shape == (25, 3) for f in frames)
+    assert not probe.puppets._queue.empty()
+    puppet = probe.puppets._queue.get_nowait()[1]
+    assert puppet.header.frame_id == "base" and "hand_right" in puppet.names
+    assert puppet.block_position is not None
+
+
+class FeedProbe(Node):
+    """Plays smoothed skeletons and detections into the segmenter node, records segments."""
+
+    kind = "feed_probe"
+    inputs = ("task_segment",)
+    outputs = ("skeleton_smoothed", "objects")
+
+    async def setup(self) -> None:
+        self.skel_out = self.publisher(self.keys.skeleton_smoothed)
+        self.det_out = self.publisher(self.keys.objects)
+        self.segments = self.subscribe(self.keys.task_segment, delivery="fifo")
+
+
+async def test_segmenter_node_pairs_frames_and_detections_by_stamp(bus) -> None:
+    """Exact skeletons at 30 Hz and exact detections at 15 Hz (plus a red decoy where
+    Baxter's arm would be) give one start and one end per demonstration, within 1 frame of
+    the contact and 2 of the placement (which falls between frames)."""
+    from protocol.arrays import NDArray
+    from protocol.messages import Header, ObjectDetection, ObjectDetections, SkeletonFrame
+    from sim_bridge.teacher import (
+        HEAD_CAMERA_ORIENTATION,
+        HEAD_CAMERA_POSITION,
+        TEACHER_TARGET,
+        Teacher,
+        TeacherConfig,
+    )
+    from tests.helpers import running
+
+    teacher = Teacher(config=TeacherConfig(noise=False, seed=2), demos=2)
+    frames = teacher.frames()
+    seg = teach.TeachSegmenterNode(teach.TeachSegmenterConfig(), bus)
+    probe = FeedProbe(bus=bus)
+    t0 = 1_000_000_000
+    async with running(seg, probe, settle_s=0.3):
+        for i, f in enumerate(frames):
+            stamp = t0 + int(round(f.t * 1e9))
+            if i % 2 == 0:  # the camera at 15 Hz
+                objs = [ObjectDetection(label="block_a", position=list(map(float, f.block_base))),
+                        ObjectDetection(label="block_a", position=[0.45, -0.3, 0.2]),
+                        ObjectDetection(label="block_b", position=list(TEACHER_TARGET))]
+                probe.det_out.put(ObjectDetections(
+                    header=Header(stamp_ns=stamp), camera="head_camera", objects=objs,
+                    camera_position=list(HEAD_CAMERA_POSITION),
+                    camera_orientation=list(HEAD_CAMERA_ORIENTATION)))
+            probe.skel_out.put(SkeletonFrame(
+                header=Header(stamp_ns=stamp, frame_id="kinect"),
+                positions=NDArray.of(f.positions), states=NDArray.of(f.states)))
+            # Paced: sensor keys are latest-value (Zenoh drops what a burst overruns).
+            await asyncio.sleep(0.003)
+        await asyncio.sleep(1.0)
+    events = []
+    while not probe.segments._queue.empty():
+        events.append(probe.segments._queue.get_nowait()[1])
+    assert [e.event for e in events] == ["start", "end"] * 2, [(e.event, e.reason) for e in events]
+    assert seg.counters.snapshot()[0].get(seg.keys.skeleton_smoothed) == len(frames)
+    for k, tr in enumerate(teacher.truth):
+        start = (events[2 * k].start_stamp_ns - t0) * 1e-9
+        end = (events[2 * k + 1].end_stamp_ns - t0) * 1e-9
+        assert abs(start - tr.contact) <= 1.01 * FRAME_S  # both on frame stamps
+        assert abs(end - tr.placed) <= 2.0 * FRAME_S, (end, tr.placed)  # placed: between frames
+        assert events[2 * k + 1].reason == "placed"

@@ -1,0 +1,552 @@
+"""Executor actions against a fake robot (pure: no Zenoh, no physics engine) and, once, against
+the in-process MuJoCo simulator.
+
+The fake world integrates commands perfectly (the arm is where it was last sent one joint
+state later), grasps block A when the fingers close around it, carries it, and presses it on
+block B with a stiff spring: enough to check the sequencing, the safety of every command,
+and each failure cause without the cost of physics."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import numpy as np
+import pytest
+
+from protocol.arrays import NDArray
+from protocol.baxter import LOWER, MAX_SPEED, UPPER
+from protocol.messages import EndpointState, ExecutorGoal, ObjectDetection, Trajectory
+from services.executor import ik
+from services.executor.actions import A, Actions, ActionSettings, B, RobotFault, RobotIO
+
+STATE_DT = 0.01  # the fake publishes joint states at 100 Hz of its own clock
+SEATED_DZ = 0.025
+
+
+class FakeWorld(RobotIO):
+    """A perfect servo, a two-finger gripper and two blocks, in the base frame."""
+
+    def __init__(self, settings: ActionSettings, *, a_xy=(0.66, -0.22), a_yaw=0.15,
+                 b_xy=(0.64, -0.40), b_yaw=-0.1, stiffness: float = 10_000.0) -> None:
+        super().__init__(settings)
+        z = settings.block_on_table_z
+        self.t = 0.0
+        self.qm = ik.neutral_down(settings.arm)
+        self.cmd: np.ndarray | None = None
+        self.grip = "open"
+        self.gap = 0.088
+        self.a = np.array([a_xy[0], a_xy[1], z])
+        self.b = np.array([b_xy[0], b_xy[1], z])
+        self.a_yaw, self.b_yaw = a_yaw, b_yaw
+        self.held: np.ndarray | None = None  # A's offset from the TCP while held
+        self.stiffness = stiffness
+        self.force = 0.0
+        self.torque = np.zeros(3)
+        self.bump = 0.0
+        self.peak = 0.0
+        self.alive = True
+        self.a_bias = np.zeros(3)  # perception error on A
+        self.see = {A, B}
+        self.traj: Trajectory | None = None
+        self.sent: list[tuple[float, np.ndarray]] = []
+        self.states = 0
+
+    # ---- RobotIO
+    def now(self) -> float:
+        return self.t
+
+    def joints(self) -> np.ndarray:
+        return self.qm.copy()
+
+    def endpoint(self) -> EndpointState:
+        return EndpointState(arm=self.arm, position=[0.0, 0.0, 0.0], orientation=[1.0, 0, 0, 0],
+                             force=[0.0, 0.0, self.force], torque=self.torque.tolist(),
+                             gripper_opening=self.gap)
+
+    def detections(self):
+        objs = {}
+        if A in self.see:
+            objs[A] = ObjectDetection(label=A, position=(self.a + self.a_bias).tolist(), yaw=self.a_yaw)
+        if B in self.see:
+            objs[B] = ObjectDetection(label=B, position=self.b.tolist(), yaw=self.b_yaw)
+        return self.t, objs
+
+    def trajectory(self):
+        return self.traj
+
+    async def wait_state(self) -> None:
+        await asyncio.sleep(0)
+        if not self.alive:
+            raise RobotFault("joint states lost (fake)")
+        self.t += STATE_DT
+        self.states += 1
+        if self.cmd is not None:
+            self.qm = self.cmd.copy()
+        self._physics()
+
+    def write_joints(self, q: np.ndarray) -> None:
+        # After a fault only the hold (the last command again) may go out.
+        assert self.alive or np.array_equal(q, self.sent[-1][1]), "a move after the fault"
+        self.sent.append((self.t, q.copy()))
+        self.cmd = q.copy()
+
+    def write_gripper(self, command: str, force: float, opening: float = 0.0) -> None:
+        self.grip = "open" if command == "position" and opening > 0.05 else (
+            "closing" if command == "position" else command)
+
+    # ---- the world
+    def _physics(self) -> None:
+        s = self.settings
+        tcp = self.tcp(self.qm)
+        if self.grip == "close" and self.held is None:
+            d = self.a - tcp
+            between = np.linalg.norm(d[:2]) < 0.01 and abs(d[2] + s.grasp_offset_z) < 0.008
+            if between:
+                self.held = d
+            self.gap = 0.030 if between else 0.008
+        if self.grip == "open":
+            self.gap = 0.088
+            if self.held is not None:
+                self.held = None
+                off = np.linalg.norm(self.a[:2] - self.b[:2])
+                on_b = off < 0.001 and abs(self.a[2] - (self.b[2] + SEATED_DZ)) < 0.002
+                self.a[2] = self.b[2] + SEATED_DZ if on_b else s.block_on_table_z
+        self.force = 0.0
+        self.torque = np.zeros(3)
+        if self.held is not None:
+            want = tcp + self.held
+            d = want[:2] - self.b[:2]
+            off = np.linalg.norm(d)
+            # Aligned within the 1 mm stud clearance: A seats; overlapping: it lands on the studs.
+            floor = (self.b[2] + SEATED_DZ if off < 0.001 else
+                     self.b[2] + SEATED_DZ + s.stud_height if off < 0.03 else s.block_on_table_z)
+            if want[2] < floor:
+                self.force = self.stiffness * (floor - want[2])
+                want[2] = floor
+                if 0.001 <= off < 0.03:
+                    # On the studs: A's rim on the side away from its offset carries the press.
+                    c, si = math.cos(self.b_yaw), math.sin(self.b_yaw)
+                    d_b = np.array([c * d[0] + si * d[1], -si * d[0] + c * d[1]])
+                    axis = int(np.argmax(np.abs(d_b) / [0.03, 0.015]))
+                    rim_b = np.zeros(2)
+                    rim_b[axis] = -math.copysign([0.027, 0.013][axis], d_b[axis])
+                    rim = want[:2] + [c * rim_b[0] - si * rim_b[1], si * rim_b[0] + c * rim_b[1]]
+                    lever = rim - tcp[:2]  # the hand axis passes through the TCP
+                    self.torque = np.array([lever[1] * self.force, -lever[0] * self.force, 0.0])
+            self.a = want
+        self.force += self.bump  # an unexpected collision, for tests
+        self.peak = max(self.peak, self.force)
+
+
+def settings(**kw) -> ActionSettings:
+    return ActionSettings(**kw)
+
+
+def goal(action: str, timeout_s: float = 30.0, **params: float) -> ExecutorGoal:
+    return ExecutorGoal(goal_id=action, action=action, params=params, timeout_s=timeout_s)
+
+
+async def run_sequence(world: FakeWorld, actions: Actions, names: list[str]) -> dict[str, object]:
+    results = {}
+    for name in names:
+        res = await actions.run(goal(name))
+        results[name] = res
+        if not res.success:
+            break
+    return results
+
+
+PICK_AND_PLACE = ["locate", "approach", "descend", "grasp", "lift", "transport", "align",
+                  "insert", "hold", "release", "retreat", "home"]
+
+
+def assert_every_command_safe(world: FakeWorld, s: ActionSettings) -> None:
+    """Finite, inside the limits, no faster than the safety layer allows between commands."""
+    times = np.array([t for t, _ in world.sent])
+    q = np.stack([q for _, q in world.sent])
+    assert np.isfinite(q).all()
+    assert (q >= LOWER - 1e-12).all() and (q <= UPPER + 1e-12).all()
+    dt = np.diff(times)
+    speed = np.abs(np.diff(q, axis=0)) / np.maximum(dt, 1e-9)[:, None]
+    moving = dt > 0
+    assert (speed[moving] <= MAX_SPEED * s.speed_scale * (1 + 1e-6)).all()
+
+
+async def test_pick_transport_align_insert_release_seats_a_on_b() -> None:
+    s = settings()
+    world = FakeWorld(s)
+    actions = Actions(world, s)
+    results = await run_sequence(world, actions, PICK_AND_PLACE)
+    failed = {k: (r.cause, r.detail) for k, r in results.items() if not r.success}
+    assert not failed and len(results) == len(PICK_AND_PLACE)
+    # A ended on B, seated, the press stopped at the threshold and never beyond +5 N.
+    assert np.linalg.norm(world.a[:2] - world.b[:2]) < 1e-3
+    assert world.a[2] - world.b[2] == pytest.approx(SEATED_DZ, abs=1e-6)
+    assert s.insert_force_n <= results["insert"].detail["peak_force_n"] <= s.insert_force_n + 5
+    assert world.peak <= s.insert_force_n + 5
+    assert results["transport"].detail["used_learned_trajectory"] == 0.0
+    assert results["grasp"].detail["opening_mm"] == pytest.approx(30.0)
+    # The fake's spring lets the hand sink force / stiffness (1.4 mm at 14 N) below the seat.
+    assert -2.0 < results["insert"].detail["seat_height_error_mm"] < 0.0
+    for name, r in results.items():
+        print(f"{name:9s} {r.detail.get('duration_s', 0):6.2f} s  {r.detail}")
+    assert_every_command_safe(world, s)
+    # Home is the neutral down posture.
+    np.testing.assert_allclose(world.qm, ik.neutral_down("right"), atol=s.settle_tolerance)
+
+
+async def test_align_corrects_a_perceived_offset_of_the_held_block() -> None:
+    s = settings()
+    world = FakeWorld(s)
+    actions = Actions(world, s)
+    await run_sequence(world, actions, ["locate", "approach", "descend", "grasp", "lift"])
+    # A was grasped 4 mm off (x): after transport it is 4 mm off B; align must see and fix it.
+    world.held[:2] += [0.004, 0.0]
+    results = await run_sequence(world, actions, ["transport", "align", "insert"])
+    align = results["align"]
+    assert align.success, align.cause
+    assert align.detail["initial_offset_mm"] == pytest.approx(4.0, abs=0.3)
+    assert align.detail["alignment_error_mm"] <= s.align_tolerance * 1e3
+    assert results["insert"].success, results["insert"].cause
+    assert world.a[2] - world.b[2] == pytest.approx(SEATED_DZ, abs=1e-6)
+
+
+async def test_transport_follows_a_learned_trajectory_when_one_was_received() -> None:
+    s = settings()
+    world = FakeWorld(s)
+    actions = Actions(world, s)
+    await run_sequence(world, actions, ["locate", "approach", "descend", "grasp", "lift"])
+    # A learned carry with a bump in S1 (a demonstrated arc), 50 samples over 4 s.
+    q0 = world.joints()
+    qb = actions._solve(actions._above_b_tcp(actions.memory.b, s.place_clearance),
+                        actions._place_yaw(actions.memory.b), seed=q0)
+    t = np.linspace(0.0, 4.0, 50)
+    means = q0 + (qb - q0) * (t / 4.0)[:, None]
+    means[:, 1] -= 0.15 * np.sin(np.pi * t / 4.0)
+    world.traj = Trajectory(skill="assembly", arm="right", joint_names=list(world.joint_names),
+                            times=NDArray.of(t), means=NDArray.of(means))
+    res = await actions.run(goal("transport"))
+    assert res.success, res.cause
+    assert res.detail["used_learned_trajectory"] == 1.0
+    assert res.detail["move_s"] >= 4.0 - 1e-9
+    # It arrives where the min-jerk move would: above B.
+    assert res.detail["tcp_error_mm"] < 2.0
+    assert_every_command_safe(world, s)
+
+
+async def test_locate_names_the_missing_block() -> None:
+    s = settings(locate_wait_s=0.3)
+    world = FakeWorld(s)
+    world.see = {A}
+    res = await Actions(world, s).run(goal("locate"))
+    assert not res.success and res.cause == "object not found: block_b"
+
+
+async def test_unreachable_block_is_refused_with_the_reason() -> None:
+    s = settings()
+    world = FakeWorld(s, a_xy=(1.6, -0.2))
+    actions = Actions(world, s)
+    assert (await actions.run(goal("locate"))).success
+    res = await actions.run(goal("approach"))
+    assert not res.success and res.cause.startswith("unreachable:"), res.cause
+    assert world.sent == [] or np.allclose(world.sent[-1][1], world.sent[0][1])  # never moved
+
+
+async def test_grasp_on_nothing_fails_and_a_retry_from_above_works() -> None:
+    s = settings()
+    world = FakeWorld(s)
+    actions = Actions(world, s)
+    await run_sequence(world, actions, ["locate", "approach", "descend"])
+    real_a = world.a.copy()
+    world.a = world.a + [0.0, 0.05, 0.0]  # A slid away before the fingers closed
+    res = await actions.run(goal("grasp"))
+    assert not res.success and res.cause == "grasp failed: fingers closed on nothing"
+    assert res.detail["opening_mm"] == pytest.approx(8.0)
+    # The sequencer retries from approach: A is back where perception now sees it.
+    world.a = real_a
+    results = await run_sequence(world, actions, ["approach", "descend", "grasp", "lift"])
+    assert all(r.success for r in results.values()), {k: r.cause for k, r in results.items()}
+    assert world.held is not None
+
+
+async def test_losing_the_block_during_lift_is_a_grasp_failure() -> None:
+    s = settings()
+    world = FakeWorld(s)
+    actions = Actions(world, s)
+    await run_sequence(world, actions, ["locate", "approach", "descend", "grasp"])
+    world.grip = "open"  # the fingers slip open
+    world.held = None
+    world.grip = "close"
+    world.gap = 0.008
+    world.a = world.a + [0.0, 0.2, 0.0]
+    res = await actions.run(goal("lift"))
+    assert not res.success and res.cause == "grasp failed: lost the block during lift"
+
+
+async def test_press_above_the_abort_limit_is_a_force_limit() -> None:
+    # A stiff contact and a coarse step: one step goes from below 14 N to above 25 N.
+    s = settings(insert_speed=0.1, insert_slow_speed=0.1, insert_step=0.001,
+                 insert_max_lead=0.002)
+    world = FakeWorld(s, stiffness=200_000.0)
+    actions = Actions(world, s)
+    results = await run_sequence(world, actions, PICK_AND_PLACE[:8])
+    res = results["insert"]
+    assert not res.success and res.cause == "force limit"
+    assert res.detail["peak_force_n"] >= s.insert_abort_n
+
+
+async def test_press_on_the_stud_tops_is_not_called_seated() -> None:
+    s = settings(align_tolerance=0.006)  # so the 5 mm error is not corrected
+    world = FakeWorld(s)
+    actions = Actions(world, s)
+    await run_sequence(world, actions, ["locate", "approach", "descend", "grasp", "lift"])
+    world.held[:2] += [0.005, 0.0]
+    results = await run_sequence(world, actions, ["transport", "align"])
+    assert results["align"].detail["alignment_error_mm"] == pytest.approx(5.0, abs=0.3)
+    res = await actions.run(goal("insert"))
+    assert not res.success and res.cause == "not seated: stopped high (misaligned?)"
+    # 6 mm stud height less the 1.4 mm the fake spring gives at 14 N.
+    assert res.detail["seat_height_error_mm"] == pytest.approx(4.6, abs=0.5)
+
+
+async def test_press_on_the_studs_searches_towards_the_touching_rim_and_seats() -> None:
+    s = settings(align_tolerance=0.006)  # align leaves the offset alone: the press must find it
+    world = FakeWorld(s)
+    actions = Actions(world, s)
+    await run_sequence(world, actions, ["locate", "approach", "descend", "grasp", "lift"])
+    c, si = math.cos(world.b_yaw), math.sin(world.b_yaw)
+    world.held[:2] += 0.0016 * np.array([c, si])  # 1.6 mm along B's long axis
+    results = await run_sequence(world, actions, ["transport", "align", "insert"])
+    res = results["insert"]
+    assert res.success, (res.cause, res.detail)
+    assert res.detail["attempts"] == 2.0
+    shift = np.array([res.detail["search_x_mm"], res.detail["search_y_mm"]])
+    np.testing.assert_allclose(shift, -1.0 * np.array([c, si]), atol=1e-3)  # mm, rounded
+    assert world.a[2] - world.b[2] == pytest.approx(SEATED_DZ, abs=1e-6)
+    assert res.detail["peak_force_n"] <= s.insert_force_n + 5
+
+
+async def test_press_that_never_meets_resistance_is_a_miss() -> None:
+    s = settings()
+    world = FakeWorld(s)
+    actions = Actions(world, s)
+    await run_sequence(world, actions, PICK_AND_PLACE[:7])
+    world.b = world.b + [0.0, 0.0, -0.05]  # B is not where the press expects it
+    res = await actions.run(goal("insert"))
+    assert not res.success and res.cause == "insert missed: no contact force"
+    assert res.detail["travel_mm"] == pytest.approx(s.insert_max_travel * 1e3, abs=0.5)
+
+
+async def test_a_collision_during_any_motion_stops_it_as_a_force_limit() -> None:
+    s = settings()
+    world = FakeWorld(s)
+    actions = Actions(world, s)
+    assert (await actions.run(goal("locate"))).success
+    task = asyncio.ensure_future(actions.run(goal("approach")))
+    while world.t < 0.5:
+        await asyncio.sleep(0)
+    world.bump = 30.0
+    res = await task
+    assert not res.success and res.cause == "force limit" and res.detail["force_n"] >= 25
+    np.testing.assert_array_equal(world.sent[-1][1], world.sent[-2][1])  # held
+
+
+async def test_goal_timeout_holds_and_reports_timeout() -> None:
+    s = settings()
+    world = FakeWorld(s)
+    actions = Actions(world, s)
+    assert (await actions.run(goal("locate"))).success
+    res = await actions.run(goal("approach", timeout_s=0.5))
+    assert not res.success and res.cause == "timeout"
+    assert res.detail["duration_s"] == pytest.approx(0.5, abs=0.05)
+    # Held: the last two commands are the same position.
+    np.testing.assert_allclose(world.sent[-1][1], world.sent[-2][1], atol=1e-3)
+
+
+async def test_joint_states_lost_mid_motion_holds_and_never_resumes() -> None:
+    s = settings()
+    world = FakeWorld(s)
+    actions = Actions(world, s)
+    assert (await actions.run(goal("locate"))).success
+    task = asyncio.ensure_future(actions.run(goal("approach")))
+    while world.t < 0.5:
+        await asyncio.sleep(0)
+    world.alive = False  # write_joints asserts nothing is sent from now on
+    res = await task
+    assert not res.success and res.cause.startswith("fault: joint states lost")
+    held = world.sent[-1][1]
+    # A new goal while the states are still missing fails at once, without moving.
+    res = await actions.run(goal("approach"))
+    assert not res.success and res.cause.startswith("fault:")
+    assert np.array_equal(world.sent[-1][1], held)
+
+
+async def test_cancelling_an_action_holds_the_arm() -> None:
+    s = settings()
+    world = FakeWorld(s)
+    actions = Actions(world, s)
+    assert (await actions.run(goal("locate"))).success
+    task = asyncio.ensure_future(actions.run(goal("approach")))
+    while world.t < 0.5:
+        await asyncio.sleep(0)
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    assert world.last_command is not None and world.last_command.held
+
+
+# --------------------------------------------------------------------------- follow mode
+
+
+class Teacher:
+    """A stream of mapped targets: a slow sine on S0 and E1, stamped on the fake's clock."""
+
+    def __init__(self, world: FakeWorld) -> None:
+        self.world = world
+        self.q0 = world.joints()
+        self.until = math.inf
+        self.nan_at = math.inf
+        self.latest: tuple[np.ndarray, float] | None = None
+        self.last_t = -math.inf
+
+    def __call__(self) -> tuple[np.ndarray, float] | None:
+        t = self.world.now()
+        # New targets at 30 Hz like the Kinect chain, while the teacher is "seen".
+        if t < self.until and t - self.last_t >= 1 / 30 - 1e-9:
+            q = self.q0 + np.array([0.3, 0, 0, 0.2, 0, 0, 0]) * math.sin(t)
+            if t >= self.nan_at:
+                q[2] = math.nan
+            self.latest = (q, t)
+            self.last_t = t
+        return self.latest
+
+
+async def test_follow_tracks_targets_and_holds_when_they_go_stale() -> None:
+    s = settings()
+    world = FakeWorld(s)
+    teacher = Teacher(world)
+    teacher.until = 2.0
+    actions = Actions(world, s)
+    res = await actions.run(goal("follow"), teacher)
+    assert not res.success and res.cause == "deadman: teach targets stale"
+    # Tracked while fed: the command equals the latest target within the rate limit.
+    t_sent = np.array([t for t, _ in world.sent])
+    q_sent = np.stack([q for _, q in world.sent])
+    k = int(np.searchsorted(t_sent, 1.9))
+    expected = teacher.q0 + np.array([0.3, 0, 0, 0.2, 0, 0, 0]) * math.sin(teacher.last_t)
+    assert np.abs(q_sent[-1] - expected).max() < 1e-9  # the last command is the last target
+    assert np.abs(q_sent[k] - teacher.q0).max() > 0.1  # it really moved
+    # Held within the deadman time (plus one command period) after the last target.
+    reaction = world.now() - teacher.last_t
+    print(f"deadman reaction (fake clock): {reaction * 1e3:.0f} ms")
+    assert s.deadman_s < reaction <= s.deadman_s + 1 / s.command_rate_hz + 1e-9
+    assert_every_command_safe(world, s)
+
+
+async def test_follow_never_sends_a_nan_target() -> None:
+    s = settings()
+    world = FakeWorld(s)
+    teacher = Teacher(world)
+    teacher.nan_at = 1.0
+    res = await Actions(world, s).run(goal("follow"), teacher)
+    assert not res.success and res.cause.startswith("target refused: refused: non-finite")
+    assert all(np.isfinite(q).all() for _, q in world.sent)
+    # Held where the last good target put it.
+    before = [q for t, q in world.sent if t < 1.0]
+    np.testing.assert_array_equal(world.sent[-1][1], before[-1])
+
+
+async def test_follow_waits_for_the_first_target_then_times_out() -> None:
+    s = settings()
+    world = FakeWorld(s)
+    res = await Actions(world, s).run(goal("follow", timeout_s=0.4), lambda: None)
+    assert not res.success and res.cause == "timeout"
+
+
+def test_settings_are_validated() -> None:
+    for bad in ({"arm": "middle"}, {"command_rate_hz": 5.0}, {"speed_scale": 0.0},
+                {"insert_abort_n": 10.0}, {"grasp_min_opening": 0.08}, {"deadman_s": -1.0},
+                {"home": [0.0] * 6}, {"press_axis_sign": 0.5}, {"line_speed": math.nan}):
+        with pytest.raises(ValueError):
+            ActionSettings(**bad)
+    lim = ActionSettings(speed_scale=0.4).safety_limits()
+    assert lim.deadman_timeout == 0.2 and lim.speed_scale == 0.4
+    from services.executor.node import ExecutorConfig
+
+    for bad in ({"target_clock": "sundial"}, {"wall_timeout_factor": 0.5},
+                {"insert_force_n": 30.0}, {"health_period_s": 0.0}):
+        with pytest.raises(ValueError):
+            ExecutorConfig(**bad)
+    c = ExecutorConfig()
+    assert (c.approach_height, c.insert_force_n, c.insert_abort_n, c.deadman_s) == (0.38, 14, 25, 0.2)
+
+
+# --------------------------------------------------------------------------- with physics
+
+
+class SimIO(RobotIO):
+    """The actions on the MuJoCo simulator in-process: every state is 10 ms of physics."""
+
+    def __init__(self, settings: ActionSettings, sim) -> None:
+        super().__init__(settings)
+        self.sim = sim
+        self.peak = 0.0
+
+    def now(self) -> float:
+        return self.sim.time
+
+    def joints(self) -> np.ndarray:
+        return self.sim.arm_positions(self.arm)
+
+    def endpoint(self) -> EndpointState:
+        w = self.sim.wrist_wrench(self.arm, "base")
+        gap = 0.008 + 2 * self.sim.gripper_opening(self.arm)  # the wire's pad gap
+        return EndpointState(arm=self.arm, position=[0.0] * 3, orientation=[1.0, 0, 0, 0],
+                             force=w.force.tolist(), torque=w.torque.tolist(),
+                             gripper_opening=gap)
+
+    def detections(self):
+        objs = {}
+        for name, pose in self.sim.object_poses().items():
+            if name in (A, B):
+                w, x, y, z = pose.quaternion
+                yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+                objs[name] = ObjectDetection(label=name, position=pose.position.tolist(), yaw=yaw)
+        return self.sim.time, objs
+
+    def trajectory(self):
+        return None
+
+    async def wait_state(self) -> None:
+        await asyncio.sleep(0)
+        self.sim.step(10)
+        self.peak = max(self.peak, float(self.sim.wrist_wrench(self.arm, "base").force[2]))
+
+    def write_joints(self, q: np.ndarray) -> None:
+        self.sim.set_joint_targets(self.arm, q)
+
+    def write_gripper(self, command: str, force: float, opening: float = 0.0) -> None:
+        # The wire's opening is the pad gap: 8 mm + twice the per-finger travel.
+        self.sim.set_gripper(self.arm, max(opening - 0.008, 0.0) / 2 if command == "position"
+                             else command)
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+async def test_actions_seat_a_on_b_in_the_mujoco_simulator(seed: int) -> None:
+    from sim_bridge.sim import Simulator
+
+    s = settings()
+    with Simulator("assembly", seed=seed) as sim:
+        io = SimIO(s, sim)
+        actions = Actions(io, s)
+        results = await run_sequence(io, actions, PICK_AND_PLACE[:11])
+        failed = {k: (r.cause, r.detail) for k, r in results.items() if not r.success}
+        assert not failed
+        p = sim.object_poses()
+        dz = p[A].position[2] - p[B].position[2]
+        print(f"seed {seed}: A over B {dz * 1e3:.2f} mm, peak {io.peak:.1f} N, "
+              f"insert {results['insert'].detail}")
+        assert dz == pytest.approx(SEATED_DZ, abs=0.002)
+        assert io.peak <= s.insert_force_n + 5
+        assert sim.warnings() == {}
