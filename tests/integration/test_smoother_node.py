@@ -35,6 +35,9 @@ async def test_smoother_node_matches_batch_holt(bus) -> None:
             probe.raw.put(SkeletonFrame(header=Header(stamp_ns=(i + 1) * 33_333_333),
                                         positions=NDArray.of(pos),
                                         states=NDArray.of(np.full(25, 2, np.uint8))))
+            # Paced like a Kinect (faster, still): skeleton keys are best-effort sensor
+            # streams, so a burst on a loaded machine may legitimately drop frames.
+            await asyncio.sleep(0.01)
         got = []
         for _ in frames:
             _, msg = await asyncio.wait_for(probe.smoothed.get(), 3)
