@@ -83,20 +83,22 @@ class ActionSettings:
     align_iterations: int = 2  # perceive-correct rounds at most
     insert_force_n: float = 14.0  # N along the press axis that means seated (thesis F_0)
     insert_abort_n: float = 25.0  # N: abort the press above this
+    collision_force_n: float = 40.0  # N: a wrist force this large in any direction stops any action
     insert_speed: float = 0.005  # m/s the press target streams down in free space
     insert_slow_speed: float = 0.00125  # m/s near the seat or once touching
-    insert_step: float = 0.0001  # m: largest press step per update (after a stalled one)
+    insert_step: float = 0.0002  # m: largest press step per update (after a stalled one)
     insert_relax_s: float = 0.6  # s to ease off to the measured height once the press stops
+    insert_command_period_s: float = 0.04  # s between press goals (within the robot's 50 ms stream gap)
     insert_slow_zone: float = 0.002  # m either side of the expected seated height: slow
     insert_contact_n: float = 3.0  # N: a force this large also means touching (slow steps)
     insert_max_lead: float = 0.002  # m the press target may run below the measured TCP
     insert_max_travel: float = 0.02  # m of press travel without seating = a miss
-    insert_timeout_s: float = 8.0  # s for the guarded press
+    insert_timeout_s: float = 10.0  # s for each guarded press (a search retry gets its own)
     press_axis_sign: float = 1.0  # sign of the base-frame force z when pressing down (+z here)
     seat_tolerance: float = 0.003  # m: stopping higher than the seated height = not seated
     insert_search_attempts: int = 3  # presses after the first one that stopped high (0 = none)
     insert_search_step: float = 0.001  # m A is shifted between presses (the stud clearance)
-    insert_search_lift: float = 0.003  # m the TCP backs off before shifting
+    insert_search_lift: float = 0.002  # m A's underside clears the stud tops while shifting
     retreat_height: float = 0.10  # m the TCP rises after the release
     detection_max_age_s: float = 1.0  # detections older than this (robot time) are not used
     detection_z_tolerance: float = 0.02  # m: a block on the table is this close to its height
@@ -118,7 +120,9 @@ class ActionSettings:
             "settle_tolerance", "settle_timeout_s", "gripper_force_n", "grasp_close_s",
             "grasp_settle_s", "lift_height", "place_clearance", "pre_insert_gap",
             "align_max_correction", "align_tolerance", "insert_force_n", "insert_abort_n",
+            "collision_force_n",
             "insert_speed", "insert_slow_speed", "insert_step", "insert_relax_s",
+            "insert_command_period_s",
             "insert_slow_zone", "insert_contact_n", "insert_max_lead", "insert_max_travel",
             "insert_timeout_s", "seat_tolerance", "insert_search_step", "insert_search_lift",
             "retreat_height", "detection_max_age_s", "detection_z_tolerance", "align_wait_s",
@@ -431,9 +435,9 @@ class Actions:
         r = self.robot
         r.peak_press = max(r.peak_press, r.press_force())
         ep = r.endpoint()
-        # A collision net under every motion: the wrist force past the press abort limit, in
-        # any direction, stops the action (the guarded press trips on its own before).
-        if ep is not None and math.hypot(*ep.force) >= self.s.insert_abort_n:
+        # A collision net under every action: a wrist force this large in any direction stops
+        # it (the guarded press trips on its own, on the press axis, well before).
+        if ep is not None and math.hypot(*ep.force) >= self.s.collision_force_n:
             raise ActionFailed("force limit", {"force_n": round(math.hypot(*ep.force), 3)})
         if self.robot.now() > self._deadline:
             raise ActionFailed("timeout", {"elapsed_s": round(self.robot.now() - self._deadline, 3)})
@@ -870,8 +874,8 @@ class Actions:
             touched = touched or force >= s.insert_contact_n
             near = seated_tcp_z is not None and abs(z - seated_tcp_z) < s.insert_slow_zone
             # A retry (slow): also slowly past the stud tops, where the last press landed.
-            near = near or (slow and seated_tcp_z is not None
-                            and z > seated_tcp_z + s.stud_height - s.insert_slow_zone / 2)
+            near = near or (slow and seated_tcp_z is not None and -s.insert_slow_zone / 2
+                            < z - seated_tcp_z - s.stud_height < s.insert_slow_zone)
             speed = s.insert_slow_speed if touched or near else s.insert_speed
             step = min(max(speed * (r.now() - t_last), 1e-7), s.insert_step)
             t_last = r.now()
@@ -890,9 +894,14 @@ class Actions:
                 break
             r.send(res.q)
             q_last = res.q
-            # At the command rate, not at every joint state: goals 10 ms apart arrive 0-20 ms
-            # apart, which shakes the robot's speed estimate more than 20 ms spacing does.
+            # Goals insert_command_period_s apart (robot time): the robot estimates a streamed
+            # goal's speed from the spacing of arrivals, and goals that pile up while it is
+            # busy (a camera render) arrive together and make the target jump. Fewer, wider
+            # spaced goals pile up less.
+            t_next = r.now() + s.insert_command_period_s - 0.25 * r.period
             await self._tick()
+            while r.now() < t_next:
+                await self._tick()
         # Ease off to the measured height, then watch a moment so that a peak still on its
         # way is counted.
         t0 = r.now()
@@ -973,8 +982,16 @@ class Actions:
         raise ActionFailed("not seated: stopped high (misaligned?)", detail)
 
     async def release(self, params: dict[str, float]) -> dict[str, float]:
-        """Open the gripper and wait for the fingers."""
+        """Open the gripper (a ramp of the opening, like the close: snapping the fingers off a
+        pressed-in block kicks the wrist) and wait for the fingers."""
         r = self.robot
+        start = r.opening() if math.isfinite(r.opening()) else 0.0
+        end = max(self.s.grasp_max_opening, start)
+        t0 = r.now()
+        while (k := (r.now() - t0) / self.s.grasp_close_s) < 1.0:
+            r.gripper("position", start + k * (end - start))
+            await self._tick()
+            r.hold()
         r.gripper("open")
         await self._wait(params.get("settle_s", self.s.release_settle_s))
         self.memory.holding = False

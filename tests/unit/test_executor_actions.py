@@ -346,9 +346,10 @@ async def test_a_collision_during_any_motion_stops_it_as_a_force_limit() -> None
     task = asyncio.ensure_future(actions.run(goal("approach")))
     while world.t < 0.5:
         await asyncio.sleep(0)
-    world.bump = 30.0
+    world.bump = 45.0
     res = await task
-    assert not res.success and res.cause == "force limit" and res.detail["force_n"] >= 25
+    assert not res.success and res.cause == "force limit"
+    assert res.detail["force_n"] >= s.collision_force_n
     np.testing.assert_array_equal(world.sent[-1][1], world.sent[-2][1])  # held
 
 
