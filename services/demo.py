@@ -33,6 +33,8 @@ from protocol.keys import Keys
 from services.runtime import DEFAULT_PORT, BusConfig, anchor_is_up, free_port, open_session
 from services.supervisor import ChildProcess, ChildSpec, run_command, stop_all
 
+SPARE_DEMOS = 2  # demonstrations the teacher gives beyond those asked for
+
 
 @dataclass
 class DemoOptions:
@@ -224,7 +226,9 @@ class Demo:
                        # for most of the transport, so "object lost" would be a false alarm
                        # here; the executor still checks the grasp by finger opening.
                        "--watch-object-states", "")
-            self.start("teacher", "--demos", str(opt.demos), "--seed", str(opt.seed))
+            # Spare demonstrations: one the segmenter discards (tracking lost behind the
+            # arm) must not leave the run waiting; the teacher stops once learning starts.
+            self.start("teacher", "--demos", str(opt.demos + SPARE_DEMOS), "--seed", str(opt.seed))
             needed = {"recorder", "sim_bridge", "smoother", "mapper", "perception", "executor",
                       "learner", "sequencer", "teacher"}
             missing = watcher.wait_alive(needed, 90)

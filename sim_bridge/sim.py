@@ -301,7 +301,8 @@ class Simulator:
         # last command and the interval between its last two.
         self._v_goal = np.zeros(14)
         self._goal_eff = np.zeros(14)
-        self._cmd_t = [-math.inf, -math.inf]
+        self._cmd_t = [-math.inf, -math.inf]  # arrival (sim time) of each arm's last command
+        self._cmd_stamp = [-math.inf, -math.inf]  # the time that command was computed for
         self._cmd_dt = [0.0, 0.0]
         self._goal_moving = [False, False]
         self._moving = False
@@ -416,7 +417,8 @@ class Simulator:
         except KeyError:
             raise ValueError(f"unknown arm {arm!r}; expected one of {baxter.ARMS}") from None
 
-    def set_joint_targets(self, arm: str, q: Sequence[float] | np.ndarray) -> None:
+    def set_joint_targets(self, arm: str, q: Sequence[float] | np.ndarray,
+                          stamp: float | None = None) -> None:
         """Goal joint angles (7, rad) for one arm, clamped to the joint limits. The sim's
         joint target moves there at Baxter's speed limits.
 
@@ -424,7 +426,12 @@ class Simulator:
         100 Hz): commands that follow each other within :data:`STREAM_GAP_S` give the goal a
         velocity; the target follows the goal extrapolated at that velocity until the next
         command is due, without the lag a stop-at-every-goal profile would add. When the
-        commands stop (1.5 intervals), the last one is the goal."""
+        commands stop (1.5 intervals), the last one is the goal.
+
+        ``stamp`` (s, sim clock) is the time the command was computed for (its header stamp):
+        the goal's speed is measured between stamps rather than between arrivals, so
+        commands that arrive bunched (transport jitter, a busy controller) still give the
+        speed they were sent at. Without it, arrival times are used."""
         sl = self._arm(arm)
         q = np.asarray(q, dtype=float)
         # dot, not sum/isfinite: a BLAS call is the cheapest reduction on a 7-vector, and this
@@ -436,16 +443,18 @@ class Simulator:
         # minimum/maximum, not np.clip (several times slower on small arrays).
         goal = np.minimum(np.maximum(q, self._lower_arm[arm]), self._upper_arm[arm], out=self._goal[sl])
         now = self.data.time
-        gap = now - self._cmd_t[i]
+        t_cmd = now if stamp is None else stamp
+        gap = t_cmd - self._cmd_stamp[i]
         if 0.0 < gap <= STREAM_GAP_S:
             vmax = self._vmax[sl]
             self._v_goal[sl] = np.minimum(np.maximum((goal - old) / gap, -vmax), vmax)
             self._cmd_dt[i] = gap
             self._goal_moving[i] = True
-        elif gap > STREAM_GAP_S:
+        elif gap != 0.0:  # a pause, or stamps that went back (a new controller): no stream
             self._v_goal[sl] = 0.0
             self._goal_moving[i] = False
         self._cmd_t[i] = now
+        self._cmd_stamp[i] = t_cmd
         self._moving = True
 
     def hold(self, arm: str) -> None:
@@ -459,7 +468,8 @@ class Simulator:
         self._v_cmd[sl] = 0.0
         self._v_goal[sl] = 0.0
         i = self._arm_index[arm]
-        self._cmd_t[i], self._goal_moving[i] = -math.inf, False
+        self._cmd_t[i] = self._cmd_stamp[i] = -math.inf
+        self._goal_moving[i] = False
         d.ctrl[self._ctrl_pos[sl]] = 0.0
         d.ctrl[self._ctrl_vel[sl]] = 0.0
         d.ctrl[self._ctrl_ff[sl]] = 0.0
@@ -718,6 +728,7 @@ class Simulator:
         self._goal = d.act[self._act_adr].copy()
         self._v_goal = np.zeros(14)
         self._cmd_t = [-math.inf, -math.inf]
+        self._cmd_stamp = [-math.inf, -math.inf]
         self._goal_moving = [False, False]
         self._stop_rates()
         mujoco.mj_forward(m, d)

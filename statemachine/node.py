@@ -170,6 +170,7 @@ class SequencerNode(Node):
         self._goal_id = ""  # goal of the current reproduction step ("" = none expected)
         self._goals = 0
         self._mode: ExecutorAction | None = None  # standing mode last sent (follow/hold)
+        self._mode_goal = ""  # goal id of that standing mode
         self._timer: asyncio.Task[None] | None = None
         self._demo_id = ""  # demonstration being recorded ("" = none)
         self._demos = 0
@@ -281,6 +282,15 @@ class SequencerNode(Node):
             await event()
 
     def on_result(self, key: str, res: ExecutorResult) -> None:
+        if res.goal_id == self._mode_goal and self._mode == "follow" and not res.success \
+                and res.cause.startswith(("deadman", "timeout")) \
+                and self.machine.state.startswith("teach/"):
+            # The teacher's targets went stale (out of view, a slow hop): the executor held
+            # the arm and ended following. Teaching goes on, so following is asked for again;
+            # it starts only on a fresh target. Reproduction never re-arms anything.
+            self.log.info("follow ended (%s): asking the executor to follow again", res.cause)
+            self._mode_goal = self._send("follow")
+            return
         if not self._goal_id or res.goal_id != self._goal_id:
             return  # a standing goal's, a cancelled step's, or someone else's
         token = self._entry
@@ -435,7 +445,7 @@ class SequencerNode(Node):
             mode = standing_action_for(state)
             if mode != self._mode:
                 if mode is not None:
-                    self._send(mode)
+                    self._mode_goal = self._send(mode)
                 elif self._mode == "follow":
                     self._send("stop")
                 self._mode = mode

@@ -441,6 +441,28 @@ async def test_abort_holds_the_robot_and_discards_the_demo_being_recorded(bus) -
     assert [g.action for g in probe.goals] == ["follow", "hold", *STEP_ACTIONS[:3], "hold"]
 
 
+async def test_follow_ended_by_the_deadman_is_asked_for_again_only_while_teaching(bus) -> None:
+    seq = SequencerNode(cfg(), bus)
+    probe = Probe(bus, ("executor",))
+    executor = FakeExecutor(bus)
+    async with running(probe, executor, seq):
+        probe.send("teach")
+        first = await probe.wait_goal("follow")
+        executor.reply(first, False, "deadman: teach targets stale")
+        second = await probe.wait_goal("follow", after=1)
+        assert second.goal_id != first.goal_id
+        executor.reply(first, False, "deadman: teach targets stale")  # an old goal's: ignored
+        executor.reply(second, False, "target refused: non-finite")  # a refusal is not re-armed
+        await asyncio.sleep(0.3)
+        n = len(probe.goals)
+        assert [g.action for g in probe.goals] == ["follow", "follow"]
+        probe.send("abort")
+        await probe.wait_state("fault")
+        executor.reply(second, False, "deadman: teach targets stale")  # in fault: never
+        await asyncio.sleep(0.3)
+    assert all(g.action != "follow" for g in probe.goals[n:]), [g.action for g in probe.goals]
+
+
 async def test_node_lost_during_reproduction_faults_within_a_second(bus) -> None:
     seq = SequencerNode(SequencerConfig(), bus)  # default: executor, perception, sim_bridge
     probe = Probe(bus, ("executor", "perception", "sim_bridge"))

@@ -146,6 +146,28 @@ def test_streamed_trajectory_is_followed_without_lag(steps_per_call: int) -> Non
     np.testing.assert_allclose(sim.arm_positions("right"), sim.joint_goal("right"), atol=1e-4)
 
 
+
+def test_bunched_commands_keep_their_stamped_speed() -> None:
+    """Commands computed 10 ms apart but arriving in pairs 1 ms apart (a busy controller,
+    transport jitter) stream at the speed of their stamps, not at dq over the arrival gap."""
+    speed = 0.05  # rad/s: a slow press
+    peaks = {}
+    for stamped in (True, False):
+        sim = Simulator("assembly")
+        right = sim._arm_slice["right"]
+        q0, t0 = sim.arm_positions("right"), sim.time
+        peak = 0.0
+        for i in range(40):
+            q = q0.copy()
+            q[1] += speed * i * 0.01
+            sim.set_joint_targets("right", q, stamp=t0 + i * 0.01 if stamped else None)
+            peak = max(peak, float(np.max(np.abs(sim._v_goal[right]))))
+            sim.step(1 if i % 2 == 0 else 19)
+        peaks[stamped] = peak
+    assert peaks[True] == pytest.approx(speed, rel=0.05), peaks
+    assert peaks[False] > 5 * speed, f"the arrival-time estimate should be spoiled: {peaks}"
+
+
 def test_goal_is_clamped_and_hold_stops_the_arm() -> None:
     sim = Simulator("assembly")
     sim.set_joint_targets("right", np.full(7, 10.0))
