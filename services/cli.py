@@ -26,6 +26,7 @@ COMMAND_MODULES = (
     "sim_bridge.commands",
     "services.teach",
     "services.demo",
+    "services.eval",
     "services.wiring",
 )
 

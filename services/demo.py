@@ -31,7 +31,7 @@ from protocol import codec
 from protocol import messages as m
 from protocol.keys import Keys
 from services.runtime import DEFAULT_PORT, BusConfig, anchor_is_up, free_port, open_session
-from services.supervisor import ChildProcess, ChildSpec, run_command, stop_all
+from services.supervisor import ChildProcess, ChildSpec, exit_on_sigterm, run_command, stop_all
 
 SPARE_DEMOS = 2  # demonstrations the teacher gives beyond those asked for
 
@@ -142,6 +142,15 @@ class Watcher:
             else:
                 self.alive.add(name)
 
+    def wait_state(self, states: set[str], timeout: float) -> bool:
+        """Wait until the last reported state is one of ``states``."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.state in states:
+                return True
+            time.sleep(0.05)
+        return False
+
     def wait_alive(self, names: set[str], timeout: float) -> set[str]:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -186,13 +195,18 @@ class Demo:
     def stop(self, *nodes: str) -> None:
         stop_all([self.children.pop(n) for n in nodes if n in self.children])
 
-    def sim_args(self, scene: str) -> list[str]:
-        args = ["--scene", scene, "--seed", str(self.opt.seed)]
+    def sim_args(self, scene: str, seed: int, **extra: str) -> list[str]:
+        args = ["--scene", scene, "--seed", str(seed)]
         if self.opt.fast:
             args += ["--fast", "true"]
         if self.opt.video and scene == "assembly":
-            args += ["--video-path", str(self.opt.out / "reproduction.mp4")]
+            args += ["--video-path", str(self.opt.out / self.video_name(seed))]
+        for name, value in extra.items():
+            args += [f"--{name.replace('_', '-')}", value]
         return args
+
+    def video_name(self, seed: int) -> str:
+        return "reproduction.mp4"
 
     def progress(self, text: str) -> None:
         print(f"[{time.monotonic() - self.t0:6.1f}s] {text}", flush=True)
@@ -209,53 +223,14 @@ class Demo:
         watcher = Watcher(self.bus)
         try:
             self.start("recorder", "--output", str(opt.out / "session.mcap"))
-            self.start("sim_bridge", *self.sim_args("teach"))
-            self.start("smoother")
-            self.start("mapper")
-            self.start("perception")
-            self.start("executor")
-            # The synthetic teacher carries briskly (about 2 s); replayed that fast, the
-            # block can shift in the fingers, so the robot takes 8 s for the same path.
-            self.start("learner", "--data-dir", str(data), "--seed", str(opt.seed), "--plot", "true",
-                       "--duration-s", "8")
-            # 10 cm: Kinect noise plus tracking error reach 3 cm and the hand holds the block
-            # 4-5 cm from its centre (measured with the synthetic teacher).
-            self.start("sequencer", "--demos-to-learn", str(opt.demos), "--auto-reproduce", "false",
-                       "--grasp-distance-m", "0.10",
-                       # The head camera loses the carried block behind the arm and gripper
-                       # for most of the transport, so "object lost" would be a false alarm
-                       # here; the executor still checks the grasp by finger opening.
-                       "--watch-object-states", "")
-            # Spare demonstrations: one the segmenter discards (tracking lost behind the
-            # arm) must not leave the run waiting; the teacher stops once learning starts.
-            self.start("teacher", "--demos", str(opt.demos + SPARE_DEMOS), "--seed", str(opt.seed))
-            needed = {"recorder", "sim_bridge", "smoother", "mapper", "perception", "executor",
-                      "learner", "sequencer", "teacher"}
-            missing = watcher.wait_alive(needed, 90)
-            if missing:
-                return self.fail(f"nodes did not come up: {', '.join(sorted(missing))}")
-            self.progress("all nodes alive; teaching")
-            watcher.command("teach")
-            ok, cause = self.follow(watcher, until={"idle"}, after_any={"learn"}, phase="teach+learn")
-            if not ok:
+            self.start_core(data)
+            cause = self.teach_and_learn(watcher)
+            if cause:
                 return self.fail(cause)
             self.summary["n_demos"] = self.count_demos(data)
             self.progress(f"learned from {self.summary['n_demos']} demonstrations; "
                           "switching to the assembly table")
-            self.stop("teacher", "sim_bridge")
-            restarted = time.monotonic()
-            self.start("sim_bridge", *self.sim_args("assembly"))
-            missing = watcher.wait_alive({"sim_bridge"}, 60)
-            if missing:
-                return self.fail("simulator did not come back for reproduction")
-            if not watcher.wait_objects({"block_a", "block_b"}, restarted, 60):
-                return self.fail("perception did not see blocks A and B on the assembly table")
-            late = watcher.wait_receiving(["executor"], watcher.keys.joint_states, 30)
-            if late:
-                return self.fail(f"{', '.join(late)} not receiving the restarted simulator")
-            time.sleep(0.5)
-            watcher.command("reproduce")
-            ok, cause = self.follow(watcher, until={"done"}, phase="reproduce")
+            ok, cause = self.reproduce(watcher, opt.seed)
             self.evaluate(watcher)
             if not ok:
                 return self.fail(cause)
@@ -265,6 +240,63 @@ class Demo:
             stop_all(list(self.children.values()), grace_s=10)
             self.children.clear()
             anchor.close()
+
+    def start_core(self, data: Path) -> None:
+        """The nodes both scenes share: perception, executor, learner, sequencer."""
+        self.start("perception")
+        self.start("executor")
+        # The synthetic teacher carries briskly (about 2 s); replayed that fast, the
+        # block can shift in the fingers, so the robot takes 8 s for the same path.
+        self.start("learner", "--data-dir", str(data), "--seed", str(self.opt.seed),
+                   "--plot", "true", "--duration-s", "8")
+        # 10 cm: Kinect noise plus tracking error reach 3 cm and the hand holds the block
+        # 4-5 cm from its centre (measured with the synthetic teacher).
+        self.start("sequencer", "--demos-to-learn", str(self.opt.demos), "--auto-reproduce", "false",
+                   "--grasp-distance-m", "0.10",
+                   # The head camera loses the carried block behind the arm and gripper
+                   # for most of the transport, so "object lost" would be a false alarm
+                   # here; the executor still checks the grasp by finger opening.
+                   "--watch-object-states", "")
+
+    def teach_and_learn(self, watcher: Watcher) -> str:
+        """Teach on scene_teach until the sequencer has learned; "" or the failure's cause.
+        Leaves the teacher and the simulator stopped."""
+        opt = self.opt
+        self.start("sim_bridge", *self.sim_args("teach", opt.seed))
+        self.start("smoother")
+        self.start("mapper")
+        # Spare demonstrations: one the segmenter discards (tracking lost behind the
+        # arm) must not leave the run waiting; the teacher stops once learning is done.
+        self.start("teacher", "--demos", str(opt.demos + SPARE_DEMOS), "--seed", str(opt.seed))
+        missing = watcher.wait_alive(set(self.children), 90)
+        if missing:
+            return f"nodes did not come up: {', '.join(sorted(missing))}"
+        self.progress("all nodes alive; teaching")
+        watcher.command("teach")
+        ok, cause = self.follow(watcher, until={"idle"}, after_any={"learn"}, phase="teach+learn")
+        self.stop("teacher", "sim_bridge")
+        return "" if ok else cause
+
+    def reproduce(self, watcher: Watcher, seed: int, **sim: str) -> tuple[bool, str]:
+        """(Re)start the simulator on the assembly table with layout ``seed`` and reproduce
+        the learned skill once; (ok, cause). The simulator keeps running for the truth."""
+        self.stop("sim_bridge")
+        restarted = time.monotonic()
+        self.start("sim_bridge", *self.sim_args("assembly", seed, **sim))
+        missing = watcher.wait_alive({"sim_bridge", *self.children}, 60)
+        if missing:
+            return False, f"nodes not alive for reproduction: {', '.join(sorted(missing))}"
+        if not watcher.wait_objects({"block_a", "block_b"}, restarted, 60):
+            return False, "perception did not see blocks A and B on the assembly table"
+        late = watcher.wait_receiving(["executor"], watcher.keys.joint_states, 30)
+        if late:
+            return False, f"{', '.join(late)} not receiving the restarted simulator"
+        time.sleep(0.5)
+        if watcher.state not in ("", "idle", "done"):
+            watcher.command("reset")  # a fault left by the previous trial
+            watcher.wait_state({"idle"}, 10)
+        watcher.command("reproduce")
+        return self.follow(watcher, until={"done"}, phase="reproduce")
 
     def follow(self, w: Watcher, until: set[str], phase: str,
                after_any: set[str] | None = None) -> tuple[bool, str]:
@@ -390,6 +422,7 @@ class Demo:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    exit_on_sigterm()  # a killed run still stops the nodes it started
     port = args.port or DEFAULT_PORT
     if not args.port and anchor_is_up(port):
         port = free_port()  # something else holds 7447: keep this run to itself

@@ -180,3 +180,14 @@ def stop_all(children: list[ChildProcess], grace_s: float = 5.0) -> None:
     deadline = time.monotonic() + grace_s
     for child in children:
         child.wait_stopped(deadline)
+
+
+def exit_on_sigterm() -> None:
+    """Make SIGTERM (and SIGHUP) raise SystemExit in the main thread, so that ``finally``
+    blocks stop the children of a command such as `lfd demo` instead of orphaning them."""
+
+    def _raise(signum: int, _frame: object) -> None:
+        raise SystemExit(128 + signum)
+
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _raise)

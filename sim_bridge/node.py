@@ -49,6 +49,7 @@ from protocol.messages import (
 )
 from services.runtime import BusConfig, Counters, Node, NodeConfig
 from sim_bridge.robot import PAD_GAP_OPEN, MujocoRobot, RobotInterface
+from sim_bridge.sim import LAYOUTS, STREAM_GAP_S
 
 TICK_STEPS = 10  # physics steps per loop tick: the simulator's control chunk (10 ms)
 STEP_S = 0.001
@@ -86,6 +87,10 @@ class SimBridgeConfig(NodeConfig):
     video_rate_hz: float = 15.0  # video frames per sim second
     video_width: int = 480  # video size (px)
     video_height: int = 360
+    layout: str = "default"  # where the blocks may be placed: default, or eval (lfd eval's wider ranges)
+    sensor_noise: bool = False  # add camera, depth, wrist F/T and joint-angle noise (sim.SensorNoise)
+    controller_lead_s: float = 0.05  # faster than real time: sim s the physics may run ahead of the newest streamed joint command's stamp (0 = never wait)
+    controller_wait_s: float = 0.2  # wall s to wait for that command before running on (the controller paused)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -104,6 +109,11 @@ class SimBridgeConfig(NodeConfig):
             if not 0 < getattr(self, name) <= most:
                 raise ValueError(f"{name} must be in (0, {most}] px, got {getattr(self, name)}")
         for name in ("duration_s", "command_timeout_s", "limit_tolerance_rad", "rtf_log_period_s"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.layout not in LAYOUTS:
+            raise ValueError(f"layout must be one of {LAYOUTS}, got {self.layout!r}")
+        for name in ("controller_lead_s", "controller_wait_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.motion not in MOTIONS:
@@ -311,7 +321,8 @@ class SimBridgeNode(Node):
         # Filled by the simulation thread; read by tests, logs and the benchmark.
         # cpu_s: the whole process (Zenoh's I/O threads too); thread_cpu_s: the sim thread.
         self.stats: dict[str, float] = {"steps": 0, "wall_s": 0.0, "cpu_s": 0.0,
-                                        "thread_cpu_s": 0.0, "rtf": 0.0, "holds": 0}
+                                        "thread_cpu_s": 0.0, "rtf": 0.0, "holds": 0,
+                                        "controller_waits_expired": 0}
 
     def now_ns(self) -> int:
         """Sim time: everything this node publishes is stamped with it."""
@@ -370,7 +381,7 @@ class SimBridgeNode(Node):
         except CommandRefused as err:
             self._refuse(key, err)
             return
-        self._commands.put(("joints", msg.arm, q))
+        self._commands.put(("joints", msg.arm, q, msg.header.stamp_ns * 1e-9))
 
     def on_gripper_command(self, key: str, msg: GripperCommand) -> None:
         try:
@@ -421,7 +432,7 @@ class SimBridgeNode(Node):
         c = self.config
         self._video = None  # cv2.VideoWriter, opened by the first video frame
         try:
-            robot = MujocoRobot(c.scene, seed=c.seed)
+            robot = MujocoRobot(c.scene, seed=c.seed, layout=c.layout, sensor_noise=c.sensor_noise)
             robot.connect()  # here: the EGL context belongs to this thread
             self._declare_streams(robot.read_joints().names)
             if self._cam_out:  # the first render creates the GL context (~0.4 s): not mid-run
@@ -465,6 +476,8 @@ class SimBridgeNode(Node):
         self._last_cmd = {arm: -math.inf for arm in baxter.ARMS}
         self._watch: set[str] = set()  # arms commanded and not yet timed out
         self._commanded: set[str] = set()
+        self._last_stamp = {arm: -math.inf for arm in baxter.ARMS}  # newest command's stamp (s)
+        self._stream_gap = {arm: math.inf for arm in baxter.ARMS}  # between its last two stamps
         self._rtf = 0.0
         streams = self._streams(robot)
         if c.motion == "scripted":
@@ -474,6 +487,10 @@ class SimBridgeNode(Node):
         end = int(round(c.duration_s / STEP_S)) if c.duration_s else None
         t0_ns = robot.time_ns()
         pacer = _Pacer(None if c.fast else c.speed)
+        # At real time the robot never waits for its controller (hardware would not); faster
+        # than that, it must not outrun one, or a force-guarded press would react later (in
+        # sim time) the faster the machine is: see _wait_for_controller.
+        lockstep = c.controller_lead_s > 0 and (c.fast or c.speed > 1.0)
         meter = _RateMeter(c.rtf_log_period_s, self.log)
         cpu0, thread0 = time.process_time(), time.thread_time()
         self.log.info("simulating %s (seed %d) %s", c.scene, c.seed,
@@ -484,6 +501,8 @@ class SimBridgeNode(Node):
             if c.motion == "scripted":
                 self._scripted(robot, step * STEP_S)
             pacer.wait_until(step + TICK_STEPS)
+            if lockstep:
+                self._wait_for_controller(robot, (t0_ns + step * STEP_NS) * 1e-9)
             robot.step(TICK_STEPS)
             step += TICK_STEPS
             t_ns = t0_ns + step * STEP_NS
@@ -513,23 +532,58 @@ class SimBridgeNode(Node):
                 cmd = self._commands.get_nowait()
             except queue.Empty:
                 return
-            kind = cmd[0]
-            if kind == "joints":
-                _, arm, q = cmd
-                robot.send_joint_targets(arm, q)
-                self._last_cmd[arm] = self._sim_ns * 1e-9
-                self._watch.add(arm)
-                self._commanded.add(arm)
-            elif kind == "gripper":
-                robot.send_gripper(cmd[1], cmd[2], cmd[3])
-            elif kind == "hold":
-                robot.hold(cmd[1])
-                self._watch.discard(cmd[1])
-                self.stats["holds"] += 1
-            elif kind == "puppet":
-                robot.pose_puppet(cmd[1])
-                if cmd[2] is not None and robot.has_body("teacher_block"):
-                    robot.set_mocap("teacher_block", cmd[2])
+            self._apply(robot, cmd)
+
+    def _apply(self, robot: MujocoRobot, cmd: tuple[Any, ...]) -> None:
+        """One queued command (sim thread)."""
+        kind = cmd[0]
+        if kind == "joints":
+            _, arm, q, stamp = cmd
+            # A stamp on another clock (a wall-clock sender) is no use for the speed.
+            known = abs(stamp - self._sim_ns * 1e-9) < 1.0
+            robot.send_joint_targets(arm, q, stamp if known else None)
+            self._stream_gap[arm] = stamp - self._last_stamp[arm] if known else math.inf
+            self._last_stamp[arm] = stamp if known else -math.inf
+            self._last_cmd[arm] = self._sim_ns * 1e-9
+            self._watch.add(arm)
+            self._commanded.add(arm)
+        elif kind == "gripper":
+            robot.send_gripper(cmd[1], cmd[2], cmd[3])
+        elif kind == "hold":
+            robot.hold(cmd[1])
+            self._watch.discard(cmd[1])
+            self.stats["holds"] += 1
+        elif kind == "puppet":
+            robot.pose_puppet(cmd[1])
+            if cmd[2] is not None and robot.has_body("teacher_block"):
+                robot.set_mocap("teacher_block", cmd[2])
+
+    def _wait_for_controller(self, robot: MujocoRobot, t: float) -> None:
+        """Faster than real time, hold the physics while a controller streaming joint
+        commands (stamps <= STREAM_GAP_S apart) is more than controller_lead_s behind sim time
+        ``t``: the controller then sees the robot with at most that delay however fast the
+        simulation runs, as it would at real time. A stream that pauses for controller_wait_s
+        of wall time (the controller waits, or died: the watchdog handles that) is let go."""
+        c = self.config
+        deadline = None
+        while True:
+            behind = [a for a in baxter.ARMS if self._stream_gap[a] <= STREAM_GAP_S
+                      and t - self._last_stamp[a] > c.controller_lead_s]
+            if not behind or self._halt.is_set():
+                return
+            now = time.monotonic()
+            deadline = deadline or now + c.controller_wait_s
+            if now >= deadline:
+                for arm in behind:
+                    self._stream_gap[arm] = math.inf  # until it streams again
+                self.stats["controller_waits_expired"] += 1
+                return
+            try:
+                cmd = self._commands.get(timeout=deadline - now)
+            except queue.Empty:
+                continue
+            self._apply(robot, cmd)
+            self._apply_commands(robot)  # and any that came with it
 
     def _watchdog(self, robot: MujocoRobot, t: float) -> None:
         """An arm whose commands stopped ``command_timeout_s`` ago holds if still moving."""

@@ -123,9 +123,12 @@ class RobotInterface(ABC):
 
     # ------------------------------------------------------------------ commands
     @abstractmethod
-    def send_joint_targets(self, arm: str, positions: np.ndarray) -> None:
+    def send_joint_targets(self, arm: str, positions: np.ndarray,
+                           stamp: float | None = None) -> None:
         """Goal angles (7, rad, in :meth:`joint_names` order) for one arm; the robot moves
-        there within its speed limits. Callers validate first (limits, finiteness)."""
+        there within its speed limits. ``stamp`` (s, robot clock): the time the goal was
+        computed for, so a stream's speed survives transport jitter. Callers validate first
+        (limits, finiteness)."""
 
     @abstractmethod
     def send_gripper(self, arm: str, command: GripperVerb, opening: float = 0.0) -> None:
@@ -166,18 +169,26 @@ class MujocoRobot(RobotInterface):
     per-call methods cost ~200 us per arm, a third of the physics budget at 100 Hz.
     ``tests/integration/test_sim_bridge_node.py`` checks both agree with ``Simulator``."""
 
-    def __init__(self, scene: str = "assembly", seed: int = 0) -> None:
+    def __init__(self, scene: str = "assembly", seed: int = 0, layout: str = "default",
+                 sensor_noise: bool = False) -> None:
         self.scene = scene
         self.seed = seed
+        self.layout = layout  # sim_bridge.sim.LAYOUTS: where reset() may put the blocks
+        self.sensor_noise = sensor_noise  # cameras (and F/T, joints) read with noise
         self.sim: Simulator | None = None
 
     # ------------------------------------------------------------------ lifecycle
     def connect(self) -> None:
         if self.sim is not None:
             return
-        from sim_bridge.sim import Simulator
+        from sim_bridge.sim import SensorNoise, Simulator, named_layout
 
         self.sim = sim = Simulator(self.scene, seed=self.seed)
+        if self.layout != "default":
+            sim.layout = named_layout(self.layout, list(sim.free_objects))
+            sim.reset(self.seed)
+        if self.sensor_noise:
+            sim.set_sensor_noise(SensorNoise(), seed=self.seed)
         m, d = sim.model, sim.data
         base = sim.base_in_world
         self._p0 = base.position.tolist()
@@ -289,8 +300,9 @@ class MujocoRobot(RobotInterface):
         return bool(np.max(np.abs(sim.joint_goal(arm) - sim.joint_targets(arm))) > 1e-6)
 
     # ------------------------------------------------------------------ commands
-    def send_joint_targets(self, arm: str, positions: np.ndarray) -> None:
-        self._s().set_joint_targets(arm, positions)
+    def send_joint_targets(self, arm: str, positions: np.ndarray,
+                           stamp: float | None = None) -> None:
+        self._s().set_joint_targets(arm, positions, stamp)
 
     def send_gripper(self, arm: str, command: GripperVerb, opening: float = 0.0) -> None:
         sim = self._s()

@@ -154,6 +154,43 @@ def default_layout(scene_objects: Sequence[str]) -> Layout:
     return Layout({n: known[n] for n in scene_objects if n in known}, 0.12)
 
 
+# `lfd eval`'s trials (issue 6): A within +/-25 cm and B within +/-10 cm of their nominal
+# places (A at x 0.68, y -0.20; B at x 0.67, y -0.37), yaws within +/-15 degrees, cut to the
+# table the head camera sees (x >= 0.60 m) and the right arm reaches pointing down at 38 cm
+# above the table (x <= 0.76 m; at y = 0.05 m only to x = 0.72 m, hence A's x range).
+_YAW15 = math.radians(15.0)
+EVAL_RANGES = {
+    "block_a": ((0.60, 0.72), (-0.45, 0.05), (-_YAW15, _YAW15)),
+    "block_b": ((0.60, 0.74), (-0.47, -0.27), (-_YAW15, _YAW15)),
+}
+LAYOUTS = ("default", "eval")
+
+
+def named_layout(name: str, scene_objects: Sequence[str]) -> Layout:
+    """``default`` (:func:`default_layout`) or ``eval`` (:data:`EVAL_RANGES`, the other
+    objects as by default)."""
+    if name not in LAYOUTS:
+        raise ValueError(f"layout must be one of {LAYOUTS}, got {name!r}")
+    layout = default_layout(scene_objects)
+    if name == "eval":
+        layout.ranges.update({n: r for n, r in EVAL_RANGES.items() if n in layout.ranges})
+    return layout
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Noise added to what the sensors report (off by default; `lfd eval` turns it on).
+    Depth follows the Kinect axial-noise model of Nguyen et al. (2012),
+    sigma(z) = depth_a + depth_b * (z - 0.4)^2 m; the rest is white."""
+
+    depth_a: float = 0.0012  # m
+    depth_b: float = 0.0019  # m per m^2
+    rgb_std: float = 2.0  # intensity levels (0-255)
+    force_std: float = 0.15  # N per axis of the wrist F/T sensor
+    torque_std: float = 0.005  # N m per axis
+    joint_std: float = 1e-4  # rad on the measured joint angles (encoder resolution order)
+
+
 class _Offscreen:
     """One EGL context + MuJoCo render context for the whole model; every image size up to
     the model's offscreen buffer renders into a viewport of it. RGB and depth come from the
@@ -285,6 +322,8 @@ class Simulator:
         self._ft_adr = {arm: (int(m.sensor_adr[self._ft_force[arm].id]),
                               int(m.sensor_adr[self._ft_torque[arm].id])) for arm in baxter.ARMS}
         self._tare = {arm: np.zeros(6) for arm in baxter.ARMS}
+        self.noise: SensorNoise | None = None  # set_sensor_noise() turns it on
+        self._noise_rng = np.random.default_rng(seed)
 
         # Objects: bodies with a free joint (bricks) and mocap bodies (puppet, teacher bricks).
         self.free_objects: dict[str, int] = {}
@@ -513,6 +552,8 @@ class Simulator:
         dof = np.concatenate([self._v_adr, self._finger_v])
         v = d.qvel[dof].copy()
         effort = d.qfrc_actuator[dof] + d.qfrc_gravcomp[dof]
+        if self.noise is not None and self.noise.joint_std > 0:
+            q[:14] += self._noise_rng.normal(0.0, self.noise.joint_std, 14)
         return JointStateSample(self.joint_names, q, v, effort)
 
     def arm_positions(self, arm: str) -> np.ndarray:
@@ -570,6 +611,9 @@ class Simulator:
         +z force there."""
         self._arm(arm)
         w = self._raw_wrench_hand(arm) - self._tare[arm]
+        if self.noise is not None:
+            n = self._noise_rng.standard_normal(6)
+            w = w + n * np.repeat([self.noise.force_std, self.noise.torque_std], 3)
         if frame == "hand":
             return Wrench(w[:3].copy(), w[3:].copy(), "hand")
         if frame != "base":
@@ -673,7 +717,23 @@ class Simulator:
         cid = self._camera_id(camera)
         if self._renderer is None:
             self._renderer = _Offscreen(self.model)
-        return self._renderer.render(self.data, cid, int(width), int(height), depth)
+        rgb, z = self._renderer.render(self.data, cid, int(width), int(height), depth)
+        if self.noise is None:
+            return rgb, z
+        rng, nz = self._noise_rng, self.noise
+        if nz.rgb_std > 0:
+            noisy = rgb + rng.normal(0.0, nz.rgb_std, rgb.shape).astype(np.float32)
+            rgb = np.clip(noisy, 0, 255).astype(np.uint8)
+        if z is not None:
+            sigma = nz.depth_a + nz.depth_b * np.square(z - 0.4)
+            z = (z + sigma * rng.standard_normal(z.shape, dtype=np.float32)).astype(np.float32)
+        return rgb, z
+
+    def set_sensor_noise(self, noise: SensorNoise | None, seed: int | None = None) -> None:
+        """Turn sensor noise on (``noise``) or off (None); ``seed`` restarts its generator."""
+        self.noise = noise
+        if seed is not None:
+            self._noise_rng = np.random.default_rng(seed)
 
     def camera_info(self, camera: str, width: int = 320, height: int = 240) -> CameraInfo:
         """Intrinsics for a ``width`` x ``height`` image and the camera's optical-frame pose

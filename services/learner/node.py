@@ -332,6 +332,8 @@ class LearnerNode(Node):
     async def on_command(self, key: str, cmd: TaskCommand) -> None:
         if cmd.command == "learn":
             self.spawn(self._fit(cmd.skill, cmd.header.stamp_ns), name=f"fit {cmd.skill}")
+        elif cmd.command == "reproduce" and not self._fit_lock.locked():
+            self._replay_model(cmd.skill)
         elif cmd.command in ("abort", "reset") and self._recording is not None:
             self.log.info("demo %s dropped on %s", self._recording.demo_id, cmd.command)
             self._recording = None
@@ -353,6 +355,34 @@ class LearnerNode(Node):
         self.log.info("skill %s: %d states over %d demos in %.0f ms, M1 %.4f rad, %.2f s",
                       skill, model.n_states, len(model.demo_ids), figures["fit_ms"],
                       figures["m1_rad"], figures["duration_s"])
+
+    def _replay_model(self, skill: str) -> None:
+        """Publish the trajectory of the skill's stored model (GMR again, no refit), so a
+        reproduction after a restart, or in another session, uses what was learned."""
+        with self._store_lock:
+            if skill not in self.store.list_models():
+                return  # never learned here: the sequencer has its own check
+            try:
+                model = self.store.load_model(skill)
+            except StoreError as err:
+                self._fault("model_unreadable", f"skill {skill!r}: {err}", self.keys.model(skill))
+                return
+        params = GMMParams.from_skill_model(model)
+        joints = list(model.variables[1:])
+        n = int(model.lineage.get("n_points", self.config.n_points))
+        duration = self.config.duration_s or float(model.lineage.get("duration_s", "nan"))
+        if not (math.isfinite(duration) and duration > 0):
+            self._fault("model_unreadable", f"skill {skill!r}: no duration in its lineage",
+                        self.keys.model(skill))
+            return
+        u = np.linspace(0.0, 1.0, n)
+        mean, cov = GMR.from_params(params).predict(u, thesis_covariance=self.config.thesis_covariance)
+        traj = to_trajectory(skill, model.lineage.get("arm", self.config.arm), joints,
+                             u * duration, mean, cov)
+        traj.header = Header(stamp_ns=self.now_ns(), source=self.name)
+        self.trajectory_out.put(traj)
+        self.log.info("skill %s: trajectory of the stored model (%d states, %.2f s) published",
+                      skill, model.n_states, duration)
 
     def _fit_blocking(self, skill: str,
                       stamp_ns: int) -> tuple[SkillModel, Trajectory, dict[str, float]]:

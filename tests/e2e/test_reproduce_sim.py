@@ -176,12 +176,8 @@ async def test_reproduction_seats_a_on_b_under_the_force_guard(bus, seed: int) -
           f"({int(align['a_detections'])} detections of A in the hand); "
           f"wall {time.monotonic() - wall0:.1f} s")
     assert dz == pytest.approx(seated, abs=0.002)
-    # The issue's target is threshold + 5 N (19 N); runs here peak at 15-20.3 N, so that
-    # target is not met reliably yet (open on issue 6). What must always hold is the abort
-    # limit: the guard never lets the press exceed it.
-    if peak_insert > config.insert_force_n + 5.0:
-        print(f"NOTE: peak {peak_insert:.2f} N is over the {config.insert_force_n + 5:.0f} N target")
-    assert peak_insert <= config.insert_abort_n
-    assert peak_all <= config.insert_abort_n
+    # The guarded insert stops at the threshold: the wrist force never exceeds it by 5 N.
+    assert peak_insert <= config.insert_force_n + 5.0
+    assert peak_all <= config.insert_force_n + 5.0
     assert results["insert"][0].detail["peak_force_n"] >= config.insert_force_n
     assert results["transport"][0].detail["used_learned_trajectory"] == 0.0

@@ -191,6 +191,12 @@ async def test_learner_records_learns_serves_and_survives_restart(bus, tmp_path:
                                        q[:, :4])
         (_, served), = await probe2.query(probe2.keys.model("assembly"))
         np.testing.assert_array_equal(served.means.numpy(), model.means.numpy())
+        # A reproduce command replays the stored model's trajectory (no refit): the same one.
+        probe2.cmd.put(TaskCommand(command="reproduce"))
+        replayed = await next_msg(probe2.trajectories, 5)
+        np.testing.assert_allclose(replayed.means.numpy(), traj.means.numpy(), atol=1e-12)
+        np.testing.assert_allclose(replayed.times.numpy(), traj.times.numpy(), atol=1e-12)
+        assert replayed.joint_names == traj.joint_names
         # A reused id does not overwrite; the 4th stored demo triggers a fit on its own.
         await teach(probe2, "demo-1", curve(1, 63), 5 * 10**12)
         assert (await next_msg(probe2.demos)).demo_id == "demo-1-2"

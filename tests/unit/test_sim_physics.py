@@ -285,3 +285,35 @@ def test_press_5mm_off_does_not_seat(axis: int) -> None:
     # Released, it is not seated: it stays perched (or slides off B altogether).
     assert abs(final_dz - SEATED_DZ) > 0.0015
     assert sim.warnings() == {}
+
+
+def test_eval_layout_keeps_the_issue_ranges_and_noise_is_seeded() -> None:
+    from sim_bridge.sim import EVAL_RANGES, SensorNoise, named_layout
+
+    sim = Simulator("assembly")
+    sim.layout = named_layout("eval", list(sim.free_objects))
+    nominal = {"block_a": (0.68, -0.20, 0.25), "block_b": (0.67, -0.37, 0.10)}
+    for seed in range(20):
+        sim.reset(seed)
+        poses = sim.object_poses()
+        for name, (x0, y0, half) in nominal.items():
+            p = poses[name].position
+            (xl, xh), (yl, yh), _ = EVAL_RANGES[name]
+            assert xl <= p[0] <= xh and yl <= p[1] <= yh, (seed, name, p)
+            assert abs(p[0] - x0) <= half and abs(p[1] - y0) <= half
+        assert np.linalg.norm(poses["block_a"].position[:2] - poses["block_b"].position[:2]) >= 0.12
+    with pytest.raises(ValueError, match="layout must be one of"):
+        named_layout("everywhere", ["block_a"])
+
+    clean = sim.wrist_wrench("right").force
+    sim.set_sensor_noise(SensorNoise(), seed=1)
+    forces = np.array([sim.wrist_wrench("right").force for _ in range(400)])
+    assert 0.12 < float((forces - clean).std()) < 0.18
+    rgb1, z1 = sim.render("head_camera", 80, 60, depth=True)
+    sim.set_sensor_noise(None)
+    rgb0, z0 = sim.render("head_camera", 80, 60, depth=True)
+    dz = (z1 - z0)[z0 < 3.0]
+    sigma = 0.0012 + 0.0019 * (z0[z0 < 3.0] - 0.4) ** 2
+    assert 0.8 < float(np.std(dz / sigma)) < 1.2
+    assert 1.0 < float(np.std(rgb1.astype(float) - rgb0)) < 3.0
+    sim.close()

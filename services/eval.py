@@ -1,0 +1,150 @@
+"""`lfd eval`: seeded reproduction trials, as the thesis' Table 3.1 does for picking.
+
+Teaches once (or reuses the model in a learner data directory, ``--model DIR``), then runs
+``--trials`` reproductions on the assembly table, each with its own seed: block A and
+block B placed at random around their nominal places (A within +/-25 cm, B within +/-10
+cm, both yaws within +/-15 degrees, inside the table area the head camera sees and the
+right arm reaches) and sensor noise on. Each trial restarts only the simulator; the
+executor, perception, learner and sequencer keep running, as they would on a real cell.
+Writes ``results.json`` and prints a table with the success rate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from services.demo import Demo, DemoOptions, Watcher
+from services.runtime import DEFAULT_PORT, anchor_is_up, free_port, open_session
+from services.supervisor import exit_on_sigterm, stop_all
+
+
+class Eval(Demo):
+    def __init__(self, opt: DemoOptions, trials: int, model_dir: Path | None) -> None:
+        super().__init__(opt)
+        self.trials = trials
+        self.model_dir = model_dir
+        self.results: list[dict] = []
+
+    def video_name(self, seed: int) -> str:
+        return f"trial-{seed}.mp4"
+
+    def run(self) -> int:
+        opt = self.opt
+        opt.out.mkdir(parents=True, exist_ok=True)
+        data = opt.out / "data"
+        if self.model_dir is not None:
+            if not (self.model_dir / "models").is_dir():
+                print(f"lfd eval: {self.model_dir} holds no learned model (no models/ in it)",
+                      file=sys.stderr)
+                return 2
+            if data.resolve() != self.model_dir.resolve():
+                if data.exists():
+                    shutil.rmtree(data)
+                shutil.copytree(self.model_dir, data)  # the original stays as it was
+        elif data.exists():
+            shutil.rmtree(data)
+        self.progress(f"bus on tcp/127.0.0.1:{opt.port}; logs in {opt.nodes_log}")
+        anchor = open_session(self.bus)
+        watcher = Watcher(self.bus)
+        try:
+            self.start_core(data)
+            if self.model_dir is None:
+                cause = self.teach_and_learn(watcher)
+                if cause:
+                    print(f"lfd eval: teaching failed: {cause}", file=sys.stderr)
+                    return 1
+            for i in range(self.trials):
+                seed = opt.seed + i
+                self.progress(f"trial {i + 1}/{self.trials} (seed {seed})")
+                self.results.append(self.trial(watcher, seed))
+                self.write_results()
+                self.print_row(self.results[-1])
+        finally:
+            watcher.close()
+            stop_all(list(self.children.values()), grace_s=10)
+            self.children.clear()
+            anchor.close()
+        self.print_table()
+        return 0
+
+    def trial(self, watcher: Watcher, seed: int) -> dict:
+        t0 = time.monotonic()
+        self.summary = {"seated": False}
+        with watcher.lock:
+            watcher.force_log.clear()
+            watcher.last_truth = None
+        ok, cause = self.reproduce(watcher, seed, layout="eval", sensor_noise="true")
+        time.sleep(0.5)  # the released block settles; truth arrives
+        self.evaluate(watcher)
+        seated = bool(self.summary.get("seated"))
+        if ok and not seated:
+            cause = (f"block not seated: {self.summary.get('height_error_mm')} mm from the "
+                     f"seated height, {self.summary.get('alignment_error_mm')} mm off")
+        return {"seed": seed, "success": ok and seated, "seated": seated,
+                "peak_force_n": self.summary.get("peak_force_n"),
+                "alignment_error_mm": self.summary.get("alignment_error_mm"),
+                "time_s": round(time.monotonic() - t0, 1), "cause": "" if ok and seated else cause}
+
+    def success_rate(self) -> float:
+        return sum(r["success"] for r in self.results) / len(self.results) if self.results else 0.0
+
+    def write_results(self) -> None:
+        path = self.opt.out / "results.json"
+        path.write_text(json.dumps({"trials": self.results, "success_rate": self.success_rate(),
+                                    "n_trials": len(self.results)}, indent=1))
+
+    @staticmethod
+    def print_row(r: dict) -> None:
+        force = "-" if r["peak_force_n"] is None else f"{r['peak_force_n']:.1f}"
+        align = "-" if r["alignment_error_mm"] is None else f"{r['alignment_error_mm']:.2f}"
+        print(f"  seed {r['seed']:4d}  {'seated' if r['success'] else 'FAILED':7s} "
+              f"peak {force:>5s} N  align {align:>5s} mm  {r['time_s']:6.1f} s  {r['cause']}",
+              flush=True)
+
+    def print_table(self) -> None:
+        n = len(self.results)
+        ok = [r for r in self.results if r["success"]]
+        forces = [r["peak_force_n"] for r in ok if r["peak_force_n"] is not None]
+        print(f"\n{'seed':>6s} {'result':8s} {'peak N':>7s} {'align mm':>9s} {'time s':>7s}  cause")
+        for r in self.results:
+            force = "-" if r["peak_force_n"] is None else f"{r['peak_force_n']:.1f}"
+            align = "-" if r["alignment_error_mm"] is None else f"{r['alignment_error_mm']:.2f}"
+            print(f"{r['seed']:6d} {'seated' if r['success'] else 'failed':8s} {force:>7s} "
+                  f"{align:>9s} {r['time_s']:7.1f}  {r['cause']}")
+        print(f"\nsuccess rate {len(ok)}/{n} = {self.success_rate():.0%}"
+              + (f"; peak force in successful trials max {max(forces):.1f} N, "
+                 f"mean {sum(forces) / len(forces):.1f} N" if forces else ""))
+        print(f"results in {self.opt.out / 'results.json'}")
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    exit_on_sigterm()  # a killed run still stops the nodes it started
+    if args.trials < 1:
+        print("lfd eval: --trials must be at least 1", file=sys.stderr)
+        return 2
+    port = args.port or DEFAULT_PORT
+    if not args.port and anchor_is_up(port):
+        port = free_port()
+    opt = DemoOptions(out=Path(args.out), demos=args.demos, seed=args.seed, fast=not args.real_time,
+                      port=port, timeout_s=args.timeout, video=args.video)
+    return Eval(opt, args.trials, Path(args.model) if args.model else None).run()
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="seeded reproduction trials with randomised layouts",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--trials", type=int, default=30, help="number of trials (default 30)")
+    p.add_argument("--seed", type=int, default=7, help="seed of the first trial (then +1 each)")
+    p.add_argument("--out", default="lfd-eval-out", help="results directory")
+    p.add_argument("--model", default="", help="a learner data directory to reuse (skip teaching)")
+    p.add_argument("--demos", type=int, default=3, help="demonstrations when teaching")
+    p.add_argument("--port", type=int, default=0, help="bus port (default 7447, or a free one)")
+    p.add_argument("--timeout", type=float, default=300.0, help="give up a trial after S seconds")
+    p.add_argument("--real-time", action="store_true", help="simulate at real time (default: fast)")
+    p.add_argument("--video", action="store_true", help="write trial-SEED.mp4 for each trial")
+    p.set_defaults(func=cmd_eval)
