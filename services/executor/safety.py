@@ -51,6 +51,10 @@ class SafetyLimits:
     deadman_timeout: float = 0.2
     # dt (s) assumed for the rate limit when nothing was sent yet (first command after start).
     nominal_dt: float = 0.01
+    # The last sent command is the reference for holds and the rate limit only this long (s)
+    # after it went out; older (or stamped after now: the robot clock restarted) the
+    # measured position is, so a stale command can never drag the arm back.
+    sent_valid_s: float = 1.0
     # Joint names used in reasons, in joint order.
     joint_names: tuple[str, ...] = JOINT_SUFFIXES
 
@@ -64,6 +68,8 @@ class SafetyLimits:
             raise ValueError("SafetyLimits: position limits may not exceed Baxter's")
         if not (self.lower < self.upper).all():
             raise ValueError("SafetyLimits: lower must be < upper for every joint")
+        if not self.sent_valid_s >= self.deadman_timeout:
+            raise ValueError("SafetyLimits: sent_valid_s must be >= deadman_timeout")
         if not (self.max_speed > 0).all() or (self.max_speed > MAX_SPEED + 1e-12).any():
             raise ValueError("SafetyLimits.max_speed must be in (0, Baxter's speed limit]")
         if not 0 < self.speed_scale <= 1:
@@ -193,9 +199,19 @@ def _finite_or_none(q: np.ndarray | None) -> np.ndarray | None:
     return q if q is not None and np.isfinite(q).all() else None
 
 
-def _hold(state: SafetyState, limits: SafetyLimits, reasons: list[str]) -> SafeCommand:
-    """Send the last sent position, else the (clamped) measured one, else nothing."""
-    ref = _finite_or_none(state.last_sent)
+def _recent_sent(state: SafetyState, now: float, limits: SafetyLimits) -> np.ndarray | None:
+    """The last sent command if it went out at most ``sent_valid_s`` ago on this clock.
+    An older one (nothing sent for a while), or one stamped after ``now`` (the robot clock
+    restarted: a new simulator, a rebooted robot) says nothing about where the arm is now;
+    holding it or rate-limiting from it would slew the arm back to a stale posture."""
+    if state.last_sent_stamp is None or not 0.0 <= now - state.last_sent_stamp <= limits.sent_valid_s:
+        return None
+    return _finite_or_none(state.last_sent)
+
+
+def _hold(state: SafetyState, limits: SafetyLimits, reasons: list[str], now: float) -> SafeCommand:
+    """Send the recent last sent position, else the (clamped) measured one, else nothing."""
+    ref = _recent_sent(state, now, limits)
     if ref is None:
         ref = _finite_or_none(state.measured)
     if ref is None:
@@ -223,13 +239,14 @@ def make_safe_command(target: np.ndarray | None, state: SafetyState, now: float,
     4. step limit: at most ``max_step`` from the measured position (skipped without one);
     5. velocity limit: at most ``speed * dt`` from the last sent command, dt since it was sent,
        capped at ``deadman_timeout`` (after a pause motion restarts gently); with nothing sent
-       yet the measured position and ``nominal_dt`` are used;
+       within ``sent_valid_s`` (or a restarted robot clock) the measured position and
+       ``nominal_dt`` are used, so motion restarts from where the arm is;
     6. position limits again: a reference outside the limits (measured past a limit) may not
        drag the command out; clipping towards the limits only shortens the move;
     7. a final finiteness check (cannot fail after 2-6; kept as the last line of defence).
 
-    Hold = send the last sent command, else the measured position (either clamped into the
-    limits), else nothing
+    Hold = send the last sent command if recent, else the measured position (either clamped
+    into the limits), else nothing
     (``positions_sent`` None). Velocity limiting wins over the step limit when the two
     disagree (arm lagging by more than ``max_step``): sent commands never jump.
     """
@@ -237,20 +254,20 @@ def make_safe_command(target: np.ndarray | None, state: SafetyState, now: float,
     names = lim.joint_names
     # 1. deadman
     if target is None:
-        return _hold(state, lim, ["hold: no target"])
+        return _hold(state, lim, ["hold: no target"], now)
     if deadman(state.last_target_stamp, now, lim.deadman_timeout) == "hold":
         if state.last_target_stamp is None:
             why = "hold: deadman (no target stamp)"
         else:
             why = (f"hold: deadman (target {now - state.last_target_stamp:.3f} s old "
                    f"> {lim.deadman_timeout:.3f} s)")
-        return _hold(state, lim, [why])
+        return _hold(state, lim, [why], now)
     # 2. shape, finiteness
     q = np.asarray(target, dtype=float)
     if q.shape != (N_JOINTS,):
-        return _hold(state, lim, [f"refused: target shape {q.shape}, expected (7,)"])
+        return _hold(state, lim, [f"refused: target shape {q.shape}, expected (7,)"], now)
     if (refusal := refuse_non_finite(q, names)) is not None:
-        return _hold(state, lim, [refusal])
+        return _hold(state, lim, [refusal], now)
     reasons: list[str] = []
     # 3. position limits
     out, m_pos = clamp_to_limits(q, lim.lower, lim.upper)
@@ -264,7 +281,7 @@ def make_safe_command(target: np.ndarray | None, state: SafetyState, now: float,
             reasons.append(f"step limited to {lim.max_step:.3f} rad from measured: "
                            f"{_names(m_step, names)}")
     # 5. velocity limit against the last sent command
-    prev = _finite_or_none(state.last_sent)
+    prev = _recent_sent(state, now, lim)
     if prev is not None and state.last_sent_stamp is not None:
         dt = min(now - state.last_sent_stamp, lim.deadman_timeout)
     elif meas is not None:
@@ -279,14 +296,14 @@ def make_safe_command(target: np.ndarray | None, state: SafetyState, now: float,
     else:
         # Nothing sent and nothing measured: no reference to rate-limit against, so a jump
         # of unknown size would go out. Refuse instead.
-        return _hold(state, lim, ["hold: no joint state yet, cannot rate-limit"])
+        return _hold(state, lim, ["hold: no joint state yet, cannot rate-limit"], now)
     # 6. position limits again
     out, m_pos2 = clamp_to_limits(out, lim.lower, lim.upper)
     if (m_pos2 & ~m_pos).any():
         reasons.append(f"clamped to position limits: {_names(m_pos2 & ~m_pos, names)}")
     # 7. last line of defence
     if not np.isfinite(out).all():
-        return _hold(state, lim, ["hold: internal error, non-finite output"])
+        return _hold(state, lim, ["hold: internal error, non-finite output"], now)
     return SafeCommand(_frozen(out), out != q, reasons, False)
 
 

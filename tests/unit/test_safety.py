@@ -228,6 +228,23 @@ def test_after_a_pause_motion_restarts_gently() -> None:
     assert np.all(np.abs(cmd.positions_sent - q) <= MAX_SPEED * 0.2 + 1e-12)
 
 
+def test_a_restarted_robot_clock_holds_and_moves_from_the_measured_position() -> None:
+    """A new simulator (clock back at 2.6 s) while the last command went out at 45 s from
+    another posture: neither the hold nor the rate limit may use that stale command."""
+    old_posture, home = MID + 0.5, MID.copy()
+    state = SafetyState(last_sent=old_posture, last_sent_stamp=45.0, measured=home,
+                        last_target_stamp=2.6)
+    held = make_safe_command(None, state, 2.6, ARM)
+    assert held.held and np.array_equal(held.positions_sent, home)
+    moved = make_safe_command(home + 0.5, state, 2.6, ARM)
+    assert np.allclose(moved.positions_sent - home, MAX_SPEED * ARM.nominal_dt)
+    # Idle for longer than sent_valid_s: the same, from where the arm is.
+    idle = SafetyState(last_sent=old_posture, last_sent_stamp=1.0, measured=home,
+                       last_target_stamp=1.0 + ARM.sent_valid_s + 0.1)
+    assert np.array_equal(make_safe_command(None, idle, 1.0 + ARM.sent_valid_s + 0.1, ARM)
+                          .positions_sent, home)
+
+
 # --------------------------------------------------------------------------- properties
 
 finite_in_limits = arrays(np.float64, 7, elements=st.floats(-1.0, 1.0)).map(
@@ -255,18 +272,25 @@ def test_never_outputs_nan_and_respects_every_bound(target, last_sent, measured,
                         last_target_stamp=None if target_age is None else now - target_age)
     cmd = make_safe_command(target, state, now, lim)
     assert cmd.clamped.shape == (7,)
+    # The reference: the last sent command while recent on this clock, else the measured one.
+    age = None if state.last_sent_stamp is None else now - state.last_sent_stamp  # as rounded
+    recent = last_sent is not None and age is not None and 0.0 <= age <= lim.sent_valid_s
+    meas_ok = measured is not None and bool(np.isfinite(measured).all())
     if cmd.positions_sent is None:
-        assert cmd.held and last_sent is None
+        assert cmd.held and not recent
         return
     out = cmd.positions_sent
     assert np.isfinite(out).all()
     assert np.all(out >= lim.lower) and np.all(out <= lim.upper)
-    if last_sent is not None:
-        if cmd.held:
-            assert np.array_equal(out, np.clip(last_sent, lim.lower, lim.upper))
-        else:
-            dt = max(min(sent_age, lim.deadman_timeout), 0.0)
-            assert np.all(np.abs(out - last_sent) <= lim.speed * dt + 1e-9)
+    if recent:
+        ref, dt = last_sent, min(age, lim.deadman_timeout)
+    else:
+        assert meas_ok
+        ref, dt = np.clip(measured, lim.lower, lim.upper), lim.nominal_dt
+    if cmd.held:
+        assert np.array_equal(out, np.clip(ref, lim.lower, lim.upper))
+    else:
+        assert np.all(np.abs(out - ref) <= lim.speed * dt + 1e-9)
     if not cmd.held:
         assert target is not None and np.isfinite(target).all()
         assert target_age is not None and abs(target_age) <= lim.deadman_timeout
