@@ -1,5 +1,5 @@
-"""PENDING (not collected: the name does not start with test_): the end-to-end check of
-`lfd demo --fast`. Rename to test_demo.py once the demo seats the block reliably (issue 6)."""
+"""The end-to-end check of `lfd demo --fast`: the whole mission on one machine (every node its
+own process on loopback Zenoh), seated by ground truth, with the summary and the MCAP file."""
 
 
 from __future__ import annotations
@@ -39,3 +39,11 @@ def test_lfd_demo_fast_seats_the_block(tmp_path) -> None:
                                                       keys={"lfd/baxter/task/status"})]
     for expected in ("teach/recording", "learn", "reproduce/insert/descend", "done"):
         assert any(s.startswith(expected) for s in states), (expected, sorted(set(states)))
+    # Every transition is on the channel: each status follows from the one before it.
+    transitions = [r.message for r in read_recording(out / "session.mcap",
+                                                     keys={"lfd/baxter/task/status"})
+                   if not r.message.detail.get("repeat") and r.message.trigger != "startup"]
+    for before, after in zip(transitions, transitions[1:], strict=False):
+        assert after.previous == before.state, (before.state, after.previous, after.state)
+    assert (out / "reproduction.mp4").stat().st_size > 10_000
+    assert (out / "learned_assembly.png").stat().st_size > 10_000
