@@ -321,6 +321,12 @@ class Simulator:
         self._ft_torque = {arm: m.sensor(f"{arm}_ft_torque") for arm in baxter.ARMS}
         self._ft_adr = {arm: (int(m.sensor_adr[self._ft_force[arm].id]),
                               int(m.sensor_adr[self._ft_torque[arm].id])) for arm in baxter.ARMS}
+        # Every wrist F/T value (force and torque, both arms) as one index array: the
+        # sensors report their mean over each control chunk (see step()).
+        ft_idx = np.concatenate([np.arange(a, a + 3) for pair in self._ft_adr.values()
+                                 for a in pair])
+        self._ft_idx = _as_slice(np.sort(ft_idx))  # a slice (a view, no copies) in our models
+        self._ft_sum = np.zeros(ft_idx.size)
         self._tare = {arm: np.zeros(6) for arm in baxter.ARMS}
         self.noise: SensorNoise | None = None  # set_sensor_noise() turns it on
         self._noise_rng = np.random.default_rng(seed)
@@ -382,13 +388,26 @@ class Simulator:
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps of 1 ms. The joint-target rate limiter runs once per
-        chunk of up to :data:`CONTROL_CHUNK` steps; MuJoCo integrates the targets between."""
+        chunk of up to :data:`CONTROL_CHUNK` steps; MuJoCo integrates the targets between.
+
+        The wrist F/T sensors read the mean over each chunk, not its last step: a real
+        sensor's anti-aliasing filter does the same, and the 1 kHz contact chatter of a
+        stud sliding in its socket would otherwise reach the 100 Hz readings as
+        single-sample spikes of several newtons."""
         m, d = self.model, self.data
+        idx, total = self._ft_idx, self._ft_sum
         while n > 0:
             k = min(n, CONTROL_CHUNK)
             if self._moving:
                 self._update_rates(k)
-            mujoco.mj_step(m, d, nstep=k)
+            if k == 1:
+                mujoco.mj_step(m, d)
+            else:
+                total[:] = 0.0
+                for _ in range(k):
+                    mujoco.mj_step(m, d)
+                    np.add(total, d.sensordata[idx], out=total)
+                d.sensordata[idx] = total * (1.0 / k)
             n -= k
 
     def _update_rates(self, k: int) -> None:

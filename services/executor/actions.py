@@ -85,15 +85,16 @@ class ActionSettings:
     insert_abort_n: float = 25.0  # N: abort the press above this
     collision_force_n: float = 40.0  # N: a wrist force this large in any direction stops any action
     insert_speed: float = 0.005  # m/s the press target streams down in free space
-    insert_slow_speed: float = 0.00125  # m/s near the seat or once touching
+    insert_slow_speed: float = 0.0025  # m/s near the seat or once touching (tapered by the force)
     insert_step: float = 0.0002  # m: largest press step per update (after a stalled one)
     insert_relax_s: float = 0.6  # s to ease off to the measured height once the press stops
     insert_command_period_s: float = 0.04  # s between press goals (within the robot's 50 ms stream gap)
     insert_slow_zone: float = 0.002  # m either side of the expected seated height: slow
     insert_contact_n: float = 3.0  # N: a force this large also means touching (slow steps)
+    insert_min_speed_fraction: float = 0.2  # slow speed x this at the threshold (linear from contact)
     insert_max_lead: float = 0.002  # m the press target may run below the measured TCP
     insert_max_travel: float = 0.02  # m of press travel without seating = a miss
-    insert_timeout_s: float = 10.0  # s for each guarded press (a search retry gets its own)
+    insert_timeout_s: float = 15.0  # s for each guarded press (a search retry gets its own)
     press_axis_sign: float = 1.0  # sign of the base-frame force z when pressing down (+z here)
     seat_tolerance: float = 0.003  # m: stopping higher than the seated height = not seated
     insert_search_attempts: int = 3  # presses after the first one that stopped high (0 = none)
@@ -122,7 +123,7 @@ class ActionSettings:
             "align_max_correction", "align_tolerance", "insert_force_n", "insert_abort_n",
             "collision_force_n",
             "insert_speed", "insert_slow_speed", "insert_step", "insert_relax_s",
-            "insert_command_period_s",
+            "insert_command_period_s", "insert_min_speed_fraction",
             "insert_slow_zone", "insert_contact_n", "insert_max_lead", "insert_max_travel",
             "insert_timeout_s", "seat_tolerance", "insert_search_step", "insert_search_lift",
             "retreat_height", "detection_max_age_s", "detection_z_tolerance", "align_wait_s",
@@ -877,6 +878,12 @@ class Actions:
             near = near or (slow and seated_tcp_z is not None and -s.insert_slow_zone / 2
                             < z - seated_tcp_z - s.stud_height < s.insert_slow_zone)
             speed = s.insert_slow_speed if touched or near else s.insert_speed
+            if touched:
+                # Slower the closer the force is to the threshold, so that the last step
+                # before "seated" adds little: the overshoot is the force rate times the
+                # reaction time (one command period plus the transport).
+                left = (s.insert_force_n - force) / max(s.insert_force_n - s.insert_contact_n, 1e-6)
+                speed *= min(max(left, s.insert_min_speed_fraction), 1.0)
             step = min(max(speed * (r.now() - t_last), 1e-7), s.insert_step)
             t_last = r.now()
             gi = replace(gi, config=replace(gi.config, step=step))
