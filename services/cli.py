@@ -86,6 +86,10 @@ def _setup_logging(verbose: bool) -> None:
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
                         format="%(asctime)s %(levelname).1s %(name)s: %(message)s",
                         datefmt="%H:%M:%S")
+    if not verbose:
+        # transitions logs every state callback at INFO; the sequencer logs the transitions
+        # themselves (with their causes), which is what people read.
+        logging.getLogger("transitions").setLevel(logging.WARNING)
 
 
 # --------------------------------------------------------------------------- run / up / router

@@ -9,6 +9,12 @@ current status every second, marked ``detail["repeat"] = "1"``), ``task/segment`
 ``executor/goal``, ``task/cmd`` (only ``learn``, when teaching ends by itself after N
 demos, so the learner fits), ``faults/{name}`` (refused commands).
 
+While teaching, skeleton frames and detections are paired by their stamps
+(statemachine/pairing.py: a frame waits for the detection stamped after it and the block
+is interpolated to the frame's stamp) and fed to the segmenter (statemachine/segmenter.py).
+Each demo's end waits for the learner to store it (``learner/demos/*``) before the next
+can start, unless ``wait_demo_stored`` is false (no learner, as in ``lfd teach``).
+
 Every machine event goes through one FIFO of jobs run by one task: events are applied
 in arrival order, and the machine's listener (which may not await machine events, see
 statemachine/README.md) only publishes, sends goals and (re)arms the state timer.
@@ -48,7 +54,6 @@ from protocol.messages import (
     Trajectory,
 )
 from services.runtime import Node, NodeConfig
-from sim_bridge.cameras import from_camera
 from statemachine.hsm import (
     ACTION_FOR_STATE,
     ALL_STATES,
@@ -60,18 +65,13 @@ from statemachine.hsm import (
     TriggerRefused,
     standing_action_for,
 )
+from statemachine.pairing import PairedFrame, PairingConfig, StampPairer
+from statemachine.pairing import kinect_to_base as kinect_to_base  # re-exported (tests use it)
 from statemachine.segmenter import Segmenter, SegmenterConfig, SegmentOutput
 
 _SEG = SegmenterConfig()  # defaults of the segmentation thresholds, read below
+_PAIR = PairingConfig()  # defaults of the frame/detection pairing, read below
 STEPS: tuple[str, ...] = tuple(ACTION_FOR_STATE)  # reproduction steps in execution order
-_KINECT_TO_OPTICAL = np.array([-1.0, -1.0, 1.0])  # Kinect frame = optical frame turned pi about z
-
-
-def kinect_to_base(points_k: np.ndarray, cam_position: list[float],
-                   cam_orientation: list[float]) -> np.ndarray:
-    """Kinect-frame points (N, 3) into the base frame, given the camera's optical-frame pose."""
-    return from_camera(np.atleast_2d(points_k) * _KINECT_TO_OPTICAL, np.asarray(cam_position),
-                       np.asarray(cam_orientation))
 
 
 def _under(state: str, paths: list[str]) -> bool:
@@ -91,17 +91,21 @@ class SequencerConfig(NodeConfig):
     required_nodes: list[str] = field(default_factory=lambda: ["executor", "perception", "sim_bridge"])  # liveliness needed during reproduction
     watch_object_states: list[str] = field(default_factory=lambda: ["reproduce/place/transport"])  # states (or parents) where losing the block faults
     object_lost_s: float = 0.5  # block unseen this long (detection stamps) = lost
-    max_object_age_s: float = 0.5  # detections older than this vs. the skeleton frame are ignored; 0 = never
     learner_node: str = "learner"  # its faults/{name} "learn_failed" ends learning with a fault
     camera: str = "head_camera"  # detections from this camera (the Kinect stand-in) only
     hand_joint: str = "HandRight"  # skeleton joint the segmenter follows
     min_tracking_state: int = 1  # lowest joint tracking state used (1 inferred, 2 tracked)
     object_label: str = "block_a"  # the teacher's block
-    track_gate_m: float = 0.15  # a blob this close to the last block position is the block
     target_label: str = "block_b"  # the block it is placed on
+    wait_demo_stored: bool = True  # after a demo ends, wait for the learner to store it; false: count it stored at once (no learner, as in lfd teach)
     status_period_s: float = 1.0  # current status is repeated this often for late joiners
     use_sim_clock: bool = True  # state timers count sim time while a clock is published
     wall_clock_states: list[str] = field(default_factory=lambda: ["learn"])  # timers in wall time (computation, not motion)
+    # skeleton/detection pairing by stamp (statemachine/pairing.py)
+    max_object_age_s: float = _PAIR.max_object_age_s  # detections farther than this (s) from a skeleton frame's stamp are ignored; 0 = never
+    max_wait_s: float = _PAIR.max_wait_s  # a frame waits at most this long (s, frame stamps) for the detection stamped after it
+    track_gate_m: float = _PAIR.track_gate_m  # a blob this close to the last block position is the block
+    target_clear_m: float = _PAIR.target_clear_m  # the target is re-measured only while the block is this far (x-y) from it
     # segmenter thresholds (statemachine/segmenter.py, thesis listing C.2)
     grasp_distance_m: float = _SEG.grasp_distance_m  # hand-object distance counted as "at" the object
     grasp_frames: int = _SEG.grasp_frames  # N consecutive close frames before a grasp counts
@@ -127,8 +131,6 @@ class SequencerConfig(NodeConfig):
         for name in ("step_timeout_s", "object_lost_s", "status_period_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive")
-        if self.max_object_age_s < 0:
-            raise ValueError("max_object_age_s must be >= 0")
         for name in ("watch_object_states", "wall_clock_states"):
             unknown = [p for p in getattr(self, name) if p not in ALL_STATES]
             if unknown:  # a typo would silently switch the check off
@@ -137,6 +139,7 @@ class SequencerConfig(NodeConfig):
             raise ValueError("required_nodes must not contain empty names")
         self.machine_config()  # validates demos_to_learn, grasp_retries, timeouts_s
         self.segmenter_config()  # validates the thresholds
+        self.pairing_config()  # validates the pairing settings
 
     def machine_config(self) -> MachineConfig:
         return MachineConfig(demos_to_learn=self.demos_to_learn, grasp_retries=self.grasp_retries,
@@ -145,6 +148,9 @@ class SequencerConfig(NodeConfig):
 
     def segmenter_config(self) -> SegmenterConfig:
         return SegmenterConfig(**{f.name: getattr(self, f.name) for f in fields(SegmenterConfig)})
+
+    def pairing_config(self) -> PairingConfig:
+        return PairingConfig(**{f.name: getattr(self, f.name) for f in fields(PairingConfig)})
 
 
 Job = Callable[[], Awaitable[Any]]
@@ -164,6 +170,7 @@ class SequencerNode(Node):
         c = self.config
         self.machine = TaskMachine(self._on_transition, c.machine_config())
         self.segmenter = Segmenter(c.segmenter_config())
+        self.pairer = StampPairer(c.pairing_config())
         self._run = f"{time.strftime('%Y%m%dT%H%M%S')}-{secrets.token_hex(2)}"  # unique ids per run
         self._jobs: asyncio.Queue[Job] = asyncio.Queue()
         self._entry = self.machine.token  # the state entry the node last acted on
@@ -177,7 +184,6 @@ class SequencerNode(Node):
         self._frame_ns = 0  # stamp of the last skeleton frame (stamps a discarded demo's abort)
         self._alive: set[str] = set()
         self._clock: tuple[int, float] | None = None  # (sim ns, monotonic when received)
-        self._det: ObjectDetections | None = None  # latest detections of our camera
         self._seen_ns: int | None = None  # stamp the block was last seen
         self._watch_from: int | None = None  # first detection stamp in a watched state
         self._lost_sent = False  # object_lost reported for this state entry
@@ -190,9 +196,10 @@ class SequencerNode(Node):
         self.spawn(self._worker(), name="machine events")
         self._publish_status()
         self.subscribe(self.keys.task_cmd, self.on_command)
-        # FIFO: the segmenter counts frames, so it must see every one.
+        # FIFO: the segmenter counts frames, so it must see every one; and every detection
+        # is a point the block's position is interpolated between.
         self.subscribe(self.keys.skeleton_smoothed, self.on_skeleton, delivery="fifo", maxsize=300)
-        self.subscribe(self.keys.objects, self.on_objects)
+        self.subscribe(self.keys.objects, self.on_objects, delivery="fifo", maxsize=300)
         self.subscribe(self.keys.executor_result, self.on_result)
         self.subscribe(self.keys.pattern("demo"), self.on_demo)
         self.subscribe(self.keys.model(c.skill), self.on_learned)
@@ -324,25 +331,30 @@ class SequencerNode(Node):
             m.state == "paused" and (m.paused_from or "").startswith("reproduce"))
 
     def on_objects(self, key: str, det: ObjectDetections) -> None:
-        if det.camera != self.config.camera:
+        c = self.config
+        if det.camera != c.camera:
             return
-        self._det = det
         stamp = det.header.stamp_ns
-        if any(o.label == self.config.object_label for o in det.objects):
+        if any(o.label == c.object_label for o in det.objects):
             self._seen_ns = stamp
-        lost_ns = self.config.object_lost_s * 1e9
+        lost_ns = c.object_lost_s * 1e9
         visible = self._seen_ns is not None and stamp - self._seen_ns <= lost_ns
         state = self.machine.state
         if state == "teach/waiting" and visible:
-            self._enqueue(lambda: self.machine.object_seen(self.config.object_label))
+            self._enqueue(lambda: self.machine.object_seen(c.object_label))
         elif state == "teach/armed" and not visible:
-            self._enqueue(lambda: self.machine.object_lost(self.config.object_label))
+            self._enqueue(lambda: self.machine.object_lost(c.object_label))
         elif self._watched(state) and not self._lost_sent:
             if self._watch_from is None:
                 self._watch_from = stamp  # the block must show up within object_lost_s
             if stamp - max(self._seen_ns or 0, self._watch_from) > lost_ns:
                 self._lost_sent = True
-                self._enqueue(lambda: self.machine.object_lost(self.config.object_label))
+                self._enqueue(lambda: self.machine.object_lost(c.object_label))
+        if state.startswith("teach/"):  # pairing feeds the segmenter, which runs only then
+            blocks = [np.asarray(o.position) for o in det.objects if o.label == c.object_label]
+            targets = [np.asarray(o.position) for o in det.objects if o.label == c.target_label]
+            self._segment_frames(self.pairer.add_detection(
+                stamp, blocks, targets, det.camera_position, det.camera_orientation))
 
     def _watched(self, state: str) -> bool:
         return _under(state, self.config.watch_object_states)
@@ -350,46 +362,19 @@ class SequencerNode(Node):
     def on_skeleton(self, key: str, frame: SkeletonFrame) -> None:
         if not self.machine.state.startswith("teach/"):
             return  # the segmenter runs only while teaching (and not while paused)
-        stamp = self._frame_ns = frame.header.stamp_ns
-        hand, obj, target = self._points(frame)
-        for out in self.segmenter.update(stamp, hand, obj, target):
-            self._enqueue(lambda out=out: self._on_segment(out, stamp))
-
-    def _points(self, frame: SkeletonFrame) -> tuple[np.ndarray | None, ...]:
-        """Hand, block and target in the base frame (None where unknown or stale)."""
-        c, det = self.config, self._det
-        if det is None:
-            return None, None, None
+        c = self.config
+        self._frame_ns = frame.header.stamp_ns
         j = JOINT_INDEX[c.hand_joint]
-        hand = None
-        if frame.states.numpy()[j] >= c.min_tracking_state:
-            p = frame.positions.numpy()[j]
-            hand = p if frame.header.frame_id == "base" else kinect_to_base(
-                p, det.camera_position, det.camera_orientation)[0]
-        age = abs(frame.header.stamp_ns - det.header.stamp_ns) * 1e-9
-        if c.max_object_age_s and age > c.max_object_age_s:
-            return hand, None, None
-        blocks = [np.asarray(o.position) for o in det.objects if o.label == c.object_label]
-        targets = [np.asarray(o.position) for o in det.objects if o.label == c.target_label]
-        return hand, self._pick_block(blocks, hand), (targets[0] if targets else None)
+        tracked = frame.states.numpy()[j] >= c.min_tracking_state
+        hand = frame.positions.numpy()[j] if tracked else None
+        self._segment_frames(self.pairer.add_frame(frame.header.stamp_ns, hand,
+                                                   in_base=frame.header.frame_id == "base"))
 
-    def _pick_block(self, candidates: list[np.ndarray], hand: np.ndarray | None
-                    ) -> np.ndarray | None:
-        """The teacher's block among same-coloured blobs (parts of Baxter are red too): the
-        one nearest the last pick while within the gate, else the one nearest the hand,
-        else the largest (perception lists blobs largest first)."""
-        if not candidates:
-            return None
-        last = getattr(self, "_last_block", None)
-        pick = None
-        if last is not None:
-            d = [float(np.linalg.norm(p - last)) for p in candidates]
-            if min(d) < self.config.track_gate_m:
-                pick = candidates[int(np.argmin(d))]
-        if pick is None and hand is not None:
-            pick = min(candidates, key=lambda p: float(np.linalg.norm(p - hand)))
-        self._last_block = pick if pick is not None else candidates[0]
-        return self._last_block
+    def _segment_frames(self, frames: list[PairedFrame]) -> None:
+        """Feed paired frames to the segmenter; its events go through the job queue."""
+        for f in frames:
+            for out in self.segmenter.update(f.stamp_ns, f.hand, f.obj, f.target):
+                self._enqueue(lambda out=out, stamp=f.stamp_ns: self._on_segment(out, stamp))
 
     async def _on_segment(self, out: SegmentOutput, stamp: int) -> None:
         state = self.machine.state
@@ -403,10 +388,13 @@ class SequencerNode(Node):
             self._segment(out.kind, out, stamp)
             await self.machine.segment("start", out.reason)
         elif self._demo_id:
+            demo_id = self._demo_id
             self._segment(out.kind, out, stamp)
             self._demo_id = ""
             if state == "teach/recording":
                 await self.machine.segment(out.kind, out.reason)
+                if out.kind == "end" and not self.config.wait_demo_stored:
+                    await self.machine.demo_stored(demo_id)  # nobody will announce it
 
     def _segment(self, kind: str, out: SegmentOutput | None, stamp: int, reason: str = "") -> None:
         ev = SegmentEvent(header=Header(stamp_ns=stamp), event=kind,  # type: ignore[arg-type]
@@ -466,6 +454,7 @@ class SequencerNode(Node):
         """Segmenter housekeeping on teach entries and exits."""
         if state.startswith("teach") and not previous.startswith("teach") and previous != "paused":
             self.segmenter.reset()  # a new teach session
+            self.pairer.reset()
         if self._demo_id and state not in ("teach/recording", "paused"):
             # Left recording other than by a segment end (timeout, abort, node lost): the
             # learner must drop the partial demo.

@@ -1,5 +1,6 @@
 """A synthetic teaching session over real Zenoh: simulator (scene_teach), teacher, smoother,
-mapper, executor in follow mode, perception and the segmenter, as in `lfd teach`.
+mapper, executor in follow mode, perception and the sequencer (teaching, segmenting), as in
+`lfd teach`.
 
 Each demonstration must give exactly one start and one end, each within 3 frames of the
 teacher's ground truth (start: the hand reaches the block, end: the block is set down on the
@@ -61,7 +62,7 @@ async def test_teaching_session_is_segmented_and_followed(bus) -> None:
     print("\n".join(lines))
     teacher_node = nodes["teacher"]
     truth = teacher_node.teacher.truth
-    segments = nodes["driver"].segments  # as received over Zenoh on task/segment
+    segments = nodes["operator"].segments  # as received over Zenoh on task/segment
     assert code == 0, "\n".join(lines)
     assert len(truth) >= DEMOS
 
@@ -156,24 +157,34 @@ async def test_teacher_node_paces_and_stamps_by_the_sim_clock(bus) -> None:
 
 
 class FeedProbe(Node):
-    """Plays smoothed skeletons and detections into the segmenter node, records segments."""
+    """Plays smoothed skeletons and detections into the sequencer, records segments."""
 
     kind = "feed_probe"
-    inputs = ("task_segment",)
-    outputs = ("skeleton_smoothed", "objects")
+    inputs = ("task_segment", "task_status")
+    outputs = ("skeleton_smoothed", "objects", "task_cmd")
 
     async def setup(self) -> None:
         self.skel_out = self.publisher(self.keys.skeleton_smoothed)
         self.det_out = self.publisher(self.keys.objects)
+        self.cmd_out = self.publisher(self.keys.task_cmd)
         self.segments = self.subscribe(self.keys.task_segment, delivery="fifo")
+        self.states: list[str] = []
+        self.subscribe(self.keys.task_status, lambda key, m: self.states.append(m.state))
 
 
-async def test_segmenter_node_pairs_frames_and_detections_by_stamp(bus) -> None:
-    """Exact skeletons at 30 Hz and exact detections at 15 Hz (plus a red decoy where
-    Baxter's arm would be) give one start and one end per demonstration, within 1 frame of
-    the contact and 2 of the placement (which falls between frames)."""
+async def test_sequencer_pairs_frames_and_detections_by_stamp(bus) -> None:
+    """Exact skeletons at 30 Hz and exact detections at 15 Hz, each detection arriving after
+    the next frame (as a camera's do), plus a red decoy where Baxter's arm would be, give one
+    start and one end per demonstration, within 1 frame of the contact and 2 of the placement
+    (which falls between frames). The sequencer is set up as `lfd teach` sets it up."""
     from protocol.arrays import NDArray
-    from protocol.messages import Header, ObjectDetection, ObjectDetections, SkeletonFrame
+    from protocol.messages import (
+        Header,
+        ObjectDetection,
+        ObjectDetections,
+        SkeletonFrame,
+        TaskCommand,
+    )
     from sim_bridge.teacher import (
         HEAD_CAMERA_ORIENTATION,
         HEAD_CAMERA_POSITION,
@@ -181,38 +192,54 @@ async def test_segmenter_node_pairs_frames_and_detections_by_stamp(bus) -> None:
         Teacher,
         TeacherConfig,
     )
+    from statemachine.node import SequencerNode
     from tests.helpers import running
 
     teacher = Teacher(config=TeacherConfig(noise=False, seed=2), demos=2)
     frames = teacher.frames()
-    seg = teach.TeachSegmenterNode(teach.TeachSegmenterConfig(), bus)
+    seq = SequencerNode(teach.sequencer_config(teach.TeachOptions(demos=2)), bus)
     probe = FeedProbe(bus=bus)
     t0 = 1_000_000_000
-    async with running(seg, probe, settle_s=0.3):
+
+    def detection(stamp: int, block: np.ndarray) -> ObjectDetections:
+        objs = [ObjectDetection(label="block_a", position=list(map(float, block))),
+                ObjectDetection(label="block_a", position=[0.45, -0.3, 0.2]),
+                ObjectDetection(label="block_b", position=list(TEACHER_TARGET))]
+        return ObjectDetections(header=Header(stamp_ns=stamp), camera="head_camera",
+                                objects=objs, camera_position=list(HEAD_CAMERA_POSITION),
+                                camera_orientation=list(HEAD_CAMERA_ORIENTATION))
+
+    async with running(seq, probe, settle_s=0.3):
+        for _ in range(100):
+            if any(s.startswith("teach") for s in probe.states):
+                break
+            probe.cmd_out.put(TaskCommand(command="teach"))
+            await asyncio.sleep(0.1)
+        late: ObjectDetections | None = None  # the camera's latest, sent one frame late
         for i, f in enumerate(frames):
             stamp = t0 + int(round(f.t * 1e9))
-            if i % 2 == 0:  # the camera at 15 Hz
-                objs = [ObjectDetection(label="block_a", position=list(map(float, f.block_base))),
-                        ObjectDetection(label="block_a", position=[0.45, -0.3, 0.2]),
-                        ObjectDetection(label="block_b", position=list(TEACHER_TARGET))]
-                probe.det_out.put(ObjectDetections(
-                    header=Header(stamp_ns=stamp), camera="head_camera", objects=objs,
-                    camera_position=list(HEAD_CAMERA_POSITION),
-                    camera_orientation=list(HEAD_CAMERA_ORIENTATION)))
             probe.skel_out.put(SkeletonFrame(
                 header=Header(stamp_ns=stamp, frame_id="kinect"),
                 positions=NDArray.of(f.positions), states=NDArray.of(f.states)))
-            # Paced: sensor keys are latest-value (Zenoh drops what a burst overruns).
+            if late is not None:
+                probe.det_out.put(late)
+                late = None
+            if i % 2 == 0:  # the camera at 15 Hz
+                late = detection(stamp, f.block_base)
+            # Paced: the sequencer's loop must keep up with both streams.
             await asyncio.sleep(0.003)
         await asyncio.sleep(1.0)
     events = []
     while not probe.segments._queue.empty():
         events.append(probe.segments._queue.get_nowait()[1])
     assert [e.event for e in events] == ["start", "end"] * 2, [(e.event, e.reason) for e in events]
-    assert seg.counters.snapshot()[0].get(seg.keys.skeleton_smoothed) == len(frames)
+    assert seq.counters.snapshot()[0].get(seq.keys.skeleton_smoothed) == len(frames)
     for k, tr in enumerate(teacher.truth):
         start = (events[2 * k].start_stamp_ns - t0) * 1e-9
         end = (events[2 * k + 1].end_stamp_ns - t0) * 1e-9
         assert abs(start - tr.contact) <= 1.01 * FRAME_S  # both on frame stamps
         assert abs(end - tr.placed) <= 2.0 * FRAME_S, (end, tr.placed)  # placed: between frames
         assert events[2 * k + 1].reason == "placed"
+    # No learner: each end counted as stored, so the second demo was taken and then learning
+    # was asked for (once); nobody answers, so the sequencer waits in learn.
+    assert probe.states[-1] == "learn", probe.states

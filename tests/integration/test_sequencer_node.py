@@ -264,6 +264,7 @@ def test_kinect_to_base_inverts_the_camera_projection() -> None:
     {"timeouts_s": {"learn": -1.0}}, {"hand_joint": "Tail"}, {"grasp_frames": 0},
     {"release_distance_m": 0.01}, {"object_lost_s": 0.0}, {"skill": ""},
     {"watch_object_states": ["reproduce/place/transprot"]}, {"required_nodes": [""]},
+    {"max_wait_s": -0.1}, {"target_clear_m": 0.0}, {"max_object_age_s": -1.0},
 ])
 def test_config_is_validated(bad: dict[str, Any]) -> None:
     with pytest.raises(ValueError):

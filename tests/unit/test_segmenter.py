@@ -1,4 +1,5 @@
-"""Segmentation by object-hand distance on synthetic tracks with known truth."""
+"""Segmentation by object-hand distance on synthetic tracks with known truth, and the
+pairing of skeleton frames with detections by stamp that feeds it."""
 
 from __future__ import annotations
 
@@ -9,7 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from protocol.kinect import JOINT_INDEX
 from protocol.messages import SegmentEvent
+from statemachine.pairing import PairedFrame, PairingConfig, StampPairer, kinect_to_base
 from statemachine.segmenter import (
     Segmenter,
     SegmenterConfig,
@@ -396,3 +399,143 @@ def test_bad_shapes_are_rejected() -> None:
 def test_config_is_validated(kwargs: dict) -> None:
     with pytest.raises(ValueError):
         SegmenterConfig(**kwargs)
+
+
+# --------------------------------------------------------------------------- stamp pairing
+
+MS = 1_000_000
+CAM_POS = (0.12, 0.0, 1.05)
+CAM_QUAT = (0.29883605, -0.64085647, 0.64085647, -0.29883605)  # the head camera's (w, x, y, z)
+FAR = np.array([0.45, -0.30, 0.20])  # a red decoy where Baxter's arm would be
+
+
+def see(p: StampPairer, stamp_ms: float, blocks: list[np.ndarray],
+        targets: tuple[np.ndarray, ...] = (B,)) -> list[PairedFrame]:
+    return p.add_detection(int(stamp_ms * MS), blocks, list(targets), CAM_POS, CAM_QUAT)
+
+
+def frame(p: StampPairer, stamp_ms: float, hand: np.ndarray | None = HOME) -> list[PairedFrame]:
+    return p.add_frame(int(stamp_ms * MS), hand, in_base=True)
+
+
+def test_a_frame_waits_for_the_next_detection_and_gets_the_block_interpolated() -> None:
+    p = StampPairer()
+    assert see(p, 0, [A]) == []
+    [f0] = frame(p, 0)  # a detection at its stamp is in: paired at once
+    assert f0.stamp_ns == 0 and np.allclose(f0.obj, A) and np.allclose(f0.target, B)
+    assert frame(p, 40) == [] and p.waiting == 1  # the detection after it is not in yet
+    [f1] = see(p, 80, [A + [0.08, 0.0, 0.0]])
+    assert f1.stamp_ns == 40 * MS and np.allclose(f1.obj, A + [0.04, 0.0, 0.0])
+    assert np.allclose(f1.hand, HOME) and p.waiting == 0
+
+
+def test_without_a_later_detection_a_frame_goes_after_max_wait_with_the_nearest() -> None:
+    p = StampPairer(PairingConfig(max_wait_s=0.1))
+    see(p, 0, [A])
+    out = [f for t in (30, 60, 90, 130) for f in frame(p, t)]
+    assert [f.stamp_ns // MS for f in out] == [30]  # released once a frame 0.1 s newer came
+    assert np.allclose(out[0].obj, A)
+
+
+def test_a_detection_too_far_from_the_frame_gives_no_block_and_no_target() -> None:
+    p = StampPairer(PairingConfig(max_object_age_s=0.2, max_wait_s=0.0))
+    see(p, 0, [A])
+    [f] = frame(p, 500)
+    assert f.obj is None and f.target is None and np.allclose(f.hand, HOME)
+    # A Kinect-frame hand needs a camera pose; none seen, none known.
+    q = StampPairer(PairingConfig(max_wait_s=0.0))
+    [g] = q.add_frame(0, np.array([0.1, 0.2, 1.5]), in_base=False)
+    assert (g.hand, g.obj, g.target) == (None, None, None)
+
+
+def test_a_kinect_hand_is_moved_to_the_base_frame_with_the_camera_pose() -> None:
+    p = StampPairer()
+    hand_k = np.array([0.1, -0.2, 1.6])
+    see(p, 0, [A])
+    [f] = p.add_frame(0, hand_k, in_base=False)
+    assert np.allclose(f.hand, kinect_to_base(hand_k, CAM_POS, CAM_QUAT)[0])
+
+
+def test_the_block_is_picked_near_the_last_pick_else_near_the_hand_else_the_first() -> None:
+    p = StampPairer()
+    assert np.allclose(p.pick_block([FAR, A], None), FAR)  # nothing known: the largest
+    p.reset()
+    assert frame(p, 0, A + GRIP) == []
+    [f] = see(p, 0, [FAR, A])
+    assert np.allclose(f.obj, A)  # the one at the hand, not the bigger decoy
+    carried = A + [0.1, 0.0, 0.1]  # 14 cm from the last pick: within the gate
+    assert frame(p, 1, FAR) == []  # a hand glitch onto the decoy
+    [g] = see(p, 1, [FAR, carried])
+    assert np.allclose(g.obj, carried) and np.allclose(g.hand, FAR)  # the gate wins
+
+
+def test_the_target_is_measured_only_while_the_block_is_clear_of_it() -> None:
+    p = StampPairer(PairingConfig(max_wait_s=0.0))
+    see(p, 0, [A])
+    shifted = B + [0.0, 0.0, 0.03]  # the block sitting on B hides its top
+    see(p, 33, [ON_B], (shifted,))
+    [f] = frame(p, 33)
+    assert np.allclose(f.target, B)
+    see(p, 66, [A], (shifted,))  # block taken off again: re-measured
+    [g] = frame(p, 66)
+    assert np.allclose(g.target, shifted)
+
+
+def test_a_reordered_detection_is_dropped_and_reset_forgets() -> None:
+    p = StampPairer()
+    see(p, 100, [A])
+    see(p, 50, [FAR])  # older than the one before: a reordered message
+    [f] = frame(p, 100)
+    assert np.allclose(f.obj, A)
+    frame(p, 133)
+    p.reset()
+    assert p.waiting == 0 and frame(p, 0) == []  # nothing seen any more: it waits
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"max_wait_s": -0.1}, {"max_object_age_s": float("nan")}, {"track_gate_m": 0.0},
+    {"target_clear_m": -1.0},
+])
+def test_pairing_config_is_validated(kwargs: dict) -> None:
+    with pytest.raises(ValueError):
+        PairingConfig(**kwargs)
+
+
+def _teacher_session(cfg: PairingConfig) -> tuple[list[SegmentOutput], list, float]:
+    """Exact skeletons at 30 Hz and detections at 15 Hz that arrive one frame late (plus a
+    decoy), paired and segmented as the sequencer does; (outputs, truth, frame period)."""
+    from sim_bridge.teacher import (
+        HEAD_CAMERA_ORIENTATION,
+        HEAD_CAMERA_POSITION,
+        TEACHER_TARGET,
+        Teacher,
+        TeacherConfig,
+    )
+
+    teacher = Teacher(config=TeacherConfig(noise=False, seed=2), demos=2)
+    pairer = StampPairer(cfg)
+    seg = Segmenter(SegmenterConfig(grasp_distance_m=0.10))
+    outs: list[SegmentOutput] = []
+    late = None
+    for i, f in enumerate(teacher.frames()):
+        stamp = int(round(f.t * 1e9))
+        paired = pairer.add_frame(stamp, f.positions[JOINT_INDEX["HandRight"]], in_base=False)
+        if late is not None:
+            paired += pairer.add_detection(*late, [TEACHER_TARGET], HEAD_CAMERA_POSITION,
+                                           HEAD_CAMERA_ORIENTATION)
+            late = None
+        if i % 2 == 0:
+            late = (stamp, [FAR, np.asarray(f.block_base)])
+        for pf in paired:
+            outs += seg.update(pf.stamp_ns, pf.hand, pf.obj, pf.target)
+    return outs, teacher.truth, 1.0 / 30.0
+
+
+def test_stamp_pairing_cuts_the_teachers_demos_within_a_frame_or_two() -> None:
+    outs, truth, dt = _teacher_session(PairingConfig())
+    assert [o.kind for o in outs] == ["start", "end"] * 2, [(o.kind, o.reason) for o in outs]
+    for k, tr in enumerate(truth):
+        start, end = outs[2 * k], outs[2 * k + 1]
+        assert abs(start.stamp_ns * 1e-9 - tr.contact) <= 1.01 * dt
+        assert abs(end.stamp_ns * 1e-9 - tr.placed) <= 2.0 * dt, (end.stamp_ns * 1e-9, tr.placed)
+        assert end.reason == "placed"
