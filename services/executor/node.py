@@ -37,6 +37,7 @@ from protocol.messages import (
     ObjectDetections,
     Trajectory,
 )
+from services.clock import stamp_order
 from services.executor.actions import ActionResult, Actions, ActionSettings, RobotFault, RobotIO
 from services.runtime import Node, NodeConfig
 
@@ -68,6 +69,7 @@ class BusRobot(RobotIO):
         self.node = node
         self._q: np.ndarray | None = None
         self._stamp = 0.0  # s, robot time of the latest joint state
+        self._stamp_ns: int | None = None  # the same, as stamped (None before the first)
         self._count = 0  # joint states received
         self._consumed = 0  # joint states seen by wait_state
         self._arrived = asyncio.Event()
@@ -90,10 +92,12 @@ class BusRobot(RobotIO):
         idx = self._index[1]
         if idx is None:
             return False
-        stamp = msg.header.stamp_ns * 1e-9
-        if self._stamp - 1.0 < stamp < self._stamp:
-            return True  # out of order: keep the newer one
-        # A stamp more than a second back is a new robot clock (a restarted simulator).
+        stamp_ns = msg.header.stamp_ns
+        if stamp_order(self._stamp_ns, stamp_ns) == "stale":
+            return True  # a duplicate or out of order: keep the newer one
+        # (a stamp far back is a new robot clock, a restarted simulator: taken)
+        self._stamp_ns = stamp_ns
+        stamp = stamp_ns * 1e-9
         self._q = msg.position.numpy()[idx].astype(float)
         self._stamp = stamp
         self._count += 1

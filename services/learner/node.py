@@ -42,6 +42,7 @@ from protocol.messages import (
     TaskCommand,
     Trajectory,
 )
+from services.clock import stamp_order
 from services.learner import metrics
 from services.learner.gmm import DEFAULT_STATES, GMMParams, fit_gmm
 from services.learner.gmr import GMR, to_trajectory
@@ -55,7 +56,6 @@ from services.runtime import Node, NodeConfig
 DEFAULT_JOINTS: tuple[str, ...] = ("s0", "s1", "e0", "e1")
 CRITERIA: tuple[str, ...] = ("bic", "tradeoff")
 # A stamp this far behind the newest frame is a clock restart (a replay looping), not jitter.
-CLOCK_RESET_NS = 1_000_000_000
 
 
 @dataclass
@@ -184,9 +184,10 @@ class LearnerNode(Node):
         if cols is None:
             return
         stamp = msg.header.stamp_ns
-        if self._frames and stamp <= self._frames[-1].stamp_ns:
-            if self._frames[-1].stamp_ns - stamp < CLOCK_RESET_NS:
-                return  # duplicate or out of order: time must increase within a demo
+        order = stamp_order(self._frames[-1].stamp_ns if self._frames else None, stamp)
+        if order == "stale":
+            return  # duplicate or out of order: time must increase within a demo
+        if order == "reset":
             self._clock_reset(stamp)
         hand = msg.hand_position
         ok_hand = hand is not None and len(hand) == 3 and all(map(math.isfinite, hand))

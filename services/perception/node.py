@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from protocol.messages import CameraFrame, Header, ObjectDetection, ObjectDetections
+from services.clock import stamp_order
 from services.perception.color_tracker import (
     COLOR_PRESETS,
     ColorSpec,
@@ -18,8 +19,6 @@ from services.perception.color_tracker import (
 )
 from services.runtime import Node, NodeConfig
 from sim_bridge.cameras import Intrinsics
-
-CLOCK_RESET_NS = 1_000_000_000  # stamps this far behind the last used ones: a new clock
 
 
 @dataclass
@@ -126,7 +125,7 @@ class PerceptionNode(Node):
         if rgb is None or depth is None:
             return None
         t_rgb, t_depth = rgb.header.stamp_ns, depth.header.stamp_ns
-        if max(t_rgb, t_depth) < min(self.used.values()) - CLOCK_RESET_NS:
+        if stamp_order(min(self.used.values()), max(t_rgb, t_depth)) == "reset":
             # The camera's clock went back (a restarted simulator): start pairing afresh.
             self.used = {self.rgb_key: -1, self.depth_key: -1}
         if t_rgb <= self.used[self.rgb_key] or t_depth <= self.used[self.depth_key]:
