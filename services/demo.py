@@ -15,7 +15,7 @@ through the bus and the learner's store, as it would between two sessions.
 from __future__ import annotations
 
 import argparse
-import contextlib
+import asyncio
 import json
 import queue
 import shutil
@@ -26,11 +26,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
-from protocol import codec
 from protocol import messages as m
-from protocol.keys import Keys
-from services.runtime import DEFAULT_PORT, BusConfig, anchor_is_up, free_port, open_session
+from services.runtime import DEFAULT_PORT, BusConfig, Node, anchor_is_up, free_port, open_session
 from services.supervisor import ChildProcess, ChildSpec, exit_on_sigterm, run_command, stop_all
 
 SPARE_DEMOS = 2  # demonstrations the teacher gives beyond those asked for
@@ -51,12 +50,17 @@ class DemoOptions:
         self.nodes_log = self.out / "logs"
 
 
-class Watcher:
-    """Listens to the bus for what the demo reports: status, forces, truth, liveliness."""
+class Watcher(Node):
+    """The demo's own node: listens for what the demo reports (status, forces, truth,
+    detections, health, liveliness) and sends the operator's task commands. It runs on its
+    own asyncio loop in a thread, so the demo's driver stays plain sequential code."""
+
+    kind = "lfd_demo"
+    inputs = ("task_status", "truth", "endpoint", "objects", "health", "alive")
+    outputs = ("task_cmd",)
 
     def __init__(self, bus: BusConfig) -> None:
-        self.keys = Keys(bus.robot)
-        self.session = open_session(bus, take_anchor=False)
+        super().__init__(bus=bus)
         self.status: queue.Queue[m.TaskStatus] = queue.Queue()
         self.lock = threading.Lock()
         self.last_truth: m.SimTruth | None = None
@@ -64,42 +68,47 @@ class Watcher:
         self.state = ""
         self.alive: set[str] = set()
         self.last_objects: tuple[float, set[str]] = (0.0, set())
-        self.health: dict[str, m.Health] = {}
+        self.health_of: dict[str, m.Health] = {}
+        self._thread = threading.Thread(target=self._serve, name="lfd-demo watcher", daemon=True)
+        self._thread.start()
+        deadline = time.monotonic() + 30.0
+        while self._state != "running":
+            if not self._thread.is_alive() or time.monotonic() > deadline:
+                raise RuntimeError("the demo's watcher node did not start on the bus")
+            time.sleep(0.01)
+
+    def _serve(self) -> None:
+        asyncio.run(self.run(install_signals=False))
+
+    async def setup(self) -> None:
         k = self.keys
-        self._subs = [
-            self.session.declare_subscriber(k.task_status, self._on(m.TaskStatus, self._status)),
-            self.session.declare_subscriber(k.truth, self._on(m.SimTruth, self._truth)),
-            self.session.declare_subscriber(k.endpoint("right"), self._on(m.EndpointState, self._force)),
-            self.session.declare_subscriber(k.objects, self._on(m.ObjectDetections, self._objects)),
-            self.session.declare_subscriber(k.pattern("health"), self._on(m.Health, self._health)),
-            self.session.liveliness().declare_subscriber(k.pattern("alive"), self._live, history=True),
-        ]
-        self.pub_cmd = self.session.declare_publisher(k.task_cmd)
+        self.cmd_pub = self.publisher(k.task_cmd)
+        # FIFO for status and forces: every transition and every force sample counts.
+        self.subscribe(k.task_status, self._status, delivery="fifo")
+        self.subscribe(k.endpoint("right"), self._force, delivery="fifo")
+        self.subscribe(k.truth, self._truth)
+        self.subscribe(k.objects, self._objects)
+        self.subscribe(k.pattern("health"), self._health, delivery="fifo")
+        self._declared.append(self.session.liveliness().declare_subscriber(
+            k.pattern("alive"), self._live, history=True))
 
-    def _on(self, cls, fn):
-        def cb(sample) -> None:
-            key = str(sample.key_expr)
-            with contextlib.suppress(codec.DecodeError):
-                fn(codec.decode(sample.payload.to_bytes(), cls, key))
-        return cb
-
-    def _status(self, msg: m.TaskStatus) -> None:
+    def _status(self, key: str, msg: m.TaskStatus) -> None:
         if msg.detail.get("repeat") or msg.trigger == "startup":
             return  # the once-a-second repeat for late joiners, not a transition
         self.status.put(msg)
         self.state = msg.state
 
-    def _objects(self, msg: m.ObjectDetections) -> None:
+    def _objects(self, key: str, msg: m.ObjectDetections) -> None:
         with self.lock:
             self.last_objects = (time.monotonic(), {o.label for o in msg.objects})
 
-    def _health(self, msg: m.Health) -> None:
+    def _health(self, key: str, msg: m.Health) -> None:
         with self.lock:
-            self.health[msg.node] = msg
+            self.health_of[msg.node] = msg
 
     def received(self, node: str, key: str) -> int:
         with self.lock:
-            h = self.health.get(node)
+            h = self.health_of.get(node)
         return h.msgs_in.get(key, 0) if h else 0
 
     def wait_receiving(self, nodes: list[str], key: str, timeout: float) -> list[str]:
@@ -124,17 +133,15 @@ class Watcher:
             time.sleep(0.05)
         return False
 
-    def _truth(self, msg: m.SimTruth) -> None:
+    def _truth(self, key: str, msg: m.SimTruth) -> None:
         with self.lock:
             self.last_truth = msg
 
-    def _force(self, msg: m.EndpointState) -> None:
+    def _force(self, key: str, msg: m.EndpointState) -> None:
         with self.lock:
             self.force_log.append((time.monotonic(), self.state, abs(msg.force[2])))
 
-    def _live(self, sample) -> None:
-        import zenoh
-
+    def _live(self, sample: zenoh.Sample) -> None:  # a Zenoh thread: only the lock
         name = str(sample.key_expr).rsplit("/", 1)[-1]
         with self.lock:
             if sample.kind == zenoh.SampleKind.DELETE:
@@ -162,15 +169,11 @@ class Watcher:
         return missing
 
     def command(self, verb: str, **args: str) -> None:
-        msg = m.TaskCommand(command=verb, args=args)  # type: ignore[arg-type]
-        msg.header = m.Header(stamp_ns=time.time_ns(), source="lfd-demo")
-        self.pub_cmd.put(codec.encode(msg))
+        self.cmd_pub.put(m.TaskCommand(command=verb, args=args))  # type: ignore[arg-type]
 
     def close(self) -> None:
-        for s in self._subs:
-            s.undeclare()
-        self.pub_cmd.undeclare()
-        self.session.close()
+        self.stop()
+        self._thread.join(15.0)
 
 
 class Demo:
