@@ -847,19 +847,16 @@ class Actions:
                 "correction_x_mm": _mm(total[0]), "correction_y_mm": _mm(total[1]),
                 "a_detections": float(seen)}
 
-    async def _press(self, xy: np.ndarray, yaw: float, seated_tcp_z: float | None,
-                     slow: bool = False
+    async def _press(self, xy: np.ndarray, yaw: float, seated_tcp_z: float | None
                      ) -> tuple[motions.InsertDecision, dict[str, float], np.ndarray]:
         """One guarded press at TCP ``xy``: the decision, numbers, and where the contact is
         (xy lever of the press force about the hand axis, from the wrist torque, m).
 
-        The target streams down at insert_speed, and at insert_slow_speed near the expected
-        seat or once touching; each step is in proportion to the robot time since the last
-        update (a steady speed however irregular the updates are) and capped at insert_step
-        (a stalled update is not made up in one jump). The robot estimates a streamed goal's
-        speed from the spacing of its arrivals, which transport jitter spoils: against the
-        stiff contact that costs a few newtons, so near the seat the press goes slowly, and it
-        eases off slowly at the end. ``slow`` (a retry): slowly past the stud tops as well."""
+        The target streams down at insert_speed to just above B's stud tops, then at
+        insert_slow_speed (tapered with the force once touching) to the seat; each step is in
+        proportion to the robot time since the last update (a steady speed however irregular
+        the updates are) and capped at insert_step (a stalled update is not made up in one
+        jump). At the end it eases off to the measured height."""
         r = self.robot
         s = self.s
         await self._tick()
@@ -873,10 +870,10 @@ class Actions:
             z = float(r.tcp()[2])
             lead = gi.target_z - z
             touched = touched or force >= s.insert_contact_n
-            near = seated_tcp_z is not None and abs(z - seated_tcp_z) < s.insert_slow_zone
-            # A retry (slow): also slowly past the stud tops, where the last press landed.
-            near = near or (slow and seated_tcp_z is not None and -s.insert_slow_zone / 2
-                            < z - seated_tcp_z - s.stud_height < s.insert_slow_zone)
+            # Slowly from just above B's stud tops down to the seat: A meets the studs (when a
+            # little off, their tops) or B's top face there, and meeting them fast is a spike.
+            near = seated_tcp_z is not None and \
+                -s.insert_slow_zone < z - seated_tcp_z < s.stud_height + s.insert_slow_zone
             speed = s.insert_slow_speed if touched or near else s.insert_speed
             if touched:
                 # Slower the closer the force is to the threshold, so that the last step
@@ -956,8 +953,7 @@ class Actions:
                         self._block_z(b) + s.block_height + s.grasp_offset_z)
         shift = np.zeros(2)
         for attempt in range(s.insert_search_attempts + 1):
-            # A retry starts just above the stud tops it landed on: slowly past them.
-            dec, detail, lever = await self._press(xy, yaw, seated_tcp_z, slow=attempt > 0)
+            dec, detail, lever = await self._press(xy, yaw, seated_tcp_z)
             detail.update(peak_force_n=round(r.peak_press, 3), attempts=float(attempt + 1),
                           search_x_mm=_mm(shift[0]), search_y_mm=_mm(shift[1]))
             if dec.outcome == "force_limit":
