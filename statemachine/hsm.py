@@ -110,6 +110,7 @@ TRANSITIONS: list[tuple[str, str, str | None, str | None]] = [
     ("segment_end", "teach/recording", "teach/placed", None),
     ("segment_abort", "teach/recording", "teach/waiting", None),  # demo discarded
     ("timeout", "teach/recording", "teach/waiting", None),  # demo too long: discarded
+    ("timeout", "teach/placed", "teach/waiting", None),  # never stored (learner lost it): on
     ("demo_stored", "teach/placed", "learn", "enough_demos"),
     ("demo_stored", "teach/placed", "teach/waiting", None),
     # --- learning
@@ -176,6 +177,7 @@ STANDING_ACTION_FOR_STATE: dict[str, ExecutorAction] = {
 # every reproduction step not listed). States not covered have no timeout.
 DEFAULT_TIMEOUTS_S: dict[str, float] = {
     "teach/recording": 120.0,
+    "teach/placed": 20.0,  # the learner stores a demo in well under a second
     "learn": 120.0,
     "reproduce": 30.0,
     "reproduce/pick/locate": 10.0,

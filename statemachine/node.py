@@ -92,6 +92,7 @@ class SequencerConfig(NodeConfig):
     watch_object_states: list[str] = field(default_factory=lambda: ["reproduce/place/transport"])  # states (or parents) where losing the block faults
     object_lost_s: float = 0.5  # block unseen this long (detection stamps) = lost
     learner_node: str = "learner"  # its faults/{name} "learn_failed" ends learning with a fault
+    executor_node: str = "executor"  # its liveliness returning while teaching re-sends follow
     camera: str = "head_camera"  # detections from this camera (the Kinect stand-in) only
     hand_joint: str = "HandRight"  # skeleton joint the segmenter follows
     min_tracking_state: int = 1  # lowest joint tracking state used (1 inferred, 2 tracked)
@@ -121,7 +122,8 @@ class SequencerConfig(NodeConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for name in ("skill", "arm", "object_label", "target_label", "camera", "learner_node"):
+        for name in ("skill", "arm", "object_label", "target_label", "camera", "learner_node",
+                     "executor_node"):
             if not getattr(self, name):
                 raise ValueError(f"{name} must not be empty")
         if self.hand_joint not in JOINT_INDEX:
@@ -315,6 +317,12 @@ class SequencerNode(Node):
 
     def _on_alive(self, name: str, up: bool) -> None:
         if up:
+            if name == self.config.executor_node and name not in self._alive \
+                    and self._mode == "follow" and self.machine.state.startswith("teach/"):
+                # The executor came back (restarted) while teaching: it has forgotten the
+                # follow goal, so ask again (it starts on the next fresh target).
+                self.log.info("%s is back: asking it to follow again", name)
+                self._mode_goal = self._send("follow")
             self._alive.add(name)
             return
         self._alive.discard(name)

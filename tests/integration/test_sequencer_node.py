@@ -464,6 +464,24 @@ async def test_follow_ended_by_the_deadman_is_asked_for_again_only_while_teachin
     assert all(g.action != "follow" for g in probe.goals[n:]), [g.action for g in probe.goals]
 
 
+class ExecutorToken(Node):
+    """Only an ``alive/executor`` token: an executor process coming and going."""
+
+    kind = "executor"
+
+
+async def test_a_restarted_executor_is_asked_to_follow_again_while_teaching(bus) -> None:
+    seq = SequencerNode(cfg(), bus)
+    probe = Probe(bus)  # no executor yet: it is the one that comes back
+    async with running(probe, seq):
+        probe.send("teach")
+        await probe.wait_goal("follow")
+        async with running(ExecutorToken(bus=bus)):  # the executor (re)appears
+            again = await probe.wait_goal("follow", after=1)
+        assert again.goal_id != probe.goals[0].goal_id
+        assert [g.action for g in probe.goals] == ["follow", "follow"]
+
+
 async def test_node_lost_during_reproduction_faults_within_a_second(bus) -> None:
     seq = SequencerNode(SequencerConfig(), bus)  # default: executor, perception, sim_bridge
     probe = Probe(bus, ("executor", "perception", "sim_bridge"))
