@@ -245,6 +245,9 @@ def cmd_echo(args: argparse.Namespace) -> int:
     return 0 if (not args.count or count >= args.count) else 1
 
 
+PUB_SETTLE_S = 0.5  # s `lfd pub` waits after the first subscriber matches
+
+
 def cmd_pub(args: argparse.Namespace) -> int:
     try:
         msg_type = codec.message_type(args.type)
@@ -277,6 +280,10 @@ def cmd_pub(args: argparse.Namespace) -> int:
         deadline = time.monotonic() + args.wait
         while time.monotonic() < deadline and not pub.matching_status.matching:
             time.sleep(0.02)
+        if pub.matching_status.matching:
+            # One route is up; in peer mode the links to the other peers come from gossip a
+            # moment later, and a one-shot put would reach only the first subscriber.
+            time.sleep(min(PUB_SETTLE_S, max(0.0, deadline - time.monotonic())))
         for _ in range(args.repeat):
             pub.put(codec.encode(msg))
         time.sleep(0.1)
