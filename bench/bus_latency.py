@@ -3,8 +3,12 @@
 Typed: node A publishes a message (msgpack encode, header stamp), node B decodes it on a
 Zenoh thread, hands it to its asyncio loop, and its handler publishes a reply that A
 receives the same way. Bare: two Zenoh sessions, put bytes of the same size, the
-subscriber callback puts them straight back. Both run idle and with one core kept busy
-(an idle CPU's wake-up latency dominates small messages). Prints a table and writes
+subscriber callback puts them straight back. Copy: bare, but every receiver reads the
+payload out (``to_bytes``) and the echo puts those bytes as a new payload: the least any
+Python code that looks at the data can do with this zenoh build (its ZBytes has no buffer
+protocol, and above 3 KB a forwarded sample travels as a shared-memory handle while new
+bytes are copied into shared memory). All run idle and with one core kept busy (an idle
+CPU's wake-up latency dominates small messages). Prints a table and writes
 bench/results/bus_latency.json.
 
     python bench/bus_latency.py [--n 400]
@@ -31,6 +35,7 @@ from protocol.messages import CameraFrame, Message, TaskCommand, TaskStatus  # n
 from services.runtime import BusConfig, Node, free_port, open_session, zenoh_config  # noqa: E402
 
 SIZES = {"64 B": 64, "8 KB": 8 * 1024, "300 KB": 300 * 1024}
+ROUNDS = 4  # each variant runs in this many interleaved slices of n / ROUNDS round trips
 
 
 def ping_message(size: int) -> tuple[Message, str, str]:
@@ -91,7 +96,10 @@ class Pinger(Node):
             t0 = time.perf_counter()
             self.out.put(self.msg)
             try:
-                await asyncio.wait_for(self.inbox.get(), 2)
+                # asyncio.timeout, not wait_for: wait_for (3.11) wraps the get in a new task,
+                # an extra loop turn per reply that is the benchmark's, not the bus's.
+                async with asyncio.timeout(2):
+                    await self.inbox.get()
             except TimeoutError:
                 continue  # lost under load: not a round trip
             if i >= 20:  # warm-up
@@ -111,7 +119,20 @@ async def typed_rtts(size: int, n: int) -> tuple[list[float], int]:
     return pinger.rtts, len(codec.encode(msg))
 
 
-def bare_rtts(size: int, n: int) -> list[float]:
+def _undeclare(*entities) -> None:
+    """Undeclare, retrying while a late reply's callback still uses the entity (zenoh then
+    raises 'Already borrowed')."""
+    for e in entities:
+        for _ in range(100):
+            try:
+                e.undeclare()
+                break
+            except RuntimeError:
+                time.sleep(0.01)
+
+
+def bare_rtts(size: int, n: int, copy: bool = False) -> list[float]:
+    """Round trips of raw bytes; ``copy``: receivers read the payload, the echo re-puts it."""
     port = free_port()
     bus = BusConfig(port=port)
     a = open_session(bus)
@@ -119,9 +140,13 @@ def bare_rtts(size: int, n: int) -> list[float]:
 
     b = zenoh.open(zenoh_config(bus, ["tcp/127.0.0.1:0"], [f"tcp/127.0.0.1:{port}"]))
     pub_back = b.declare_publisher("bench/pong", express=True)
-    sub_b = b.declare_subscriber("bench/ping", lambda s: pub_back.put(s.payload))
     got = threading.Event()
-    sub_a = a.declare_subscriber("bench/pong", lambda s: got.set())
+    if copy:
+        sub_b = b.declare_subscriber("bench/ping", lambda s: pub_back.put(s.payload.to_bytes()))
+        sub_a = a.declare_subscriber("bench/pong", lambda s: (s.payload.to_bytes(), got.set()))
+    else:
+        sub_b = b.declare_subscriber("bench/ping", lambda s: pub_back.put(s.payload))
+        sub_a = a.declare_subscriber("bench/pong", lambda s: got.set())
     pub = a.declare_publisher("bench/ping", express=True)
     payload = bytes(size)
     time.sleep(0.5)
@@ -134,8 +159,7 @@ def bare_rtts(size: int, n: int) -> list[float]:
             continue  # lost (best-effort put under load): not a round trip
         if i >= 20:
             rtts.append(time.perf_counter() - t0)
-    for e in (sub_a, sub_b, pub, pub_back):
-        e.undeclare()
+    _undeclare(sub_a, sub_b, pub, pub_back)
     a.close()
     b.close()
     return rtts
@@ -158,14 +182,16 @@ def measure(n: int, loaded: bool) -> list[dict]:
     rows = []
     try:
         for label, size in SIZES.items():
-            # Interleave the two in halves so drifting machine load hits both alike.
-            typed, bare = [], []
-            for _ in range(2):
-                bare += bare_rtts(size, n // 2)
-                t, encoded = asyncio.run(typed_rtts(size, n // 2))
+            # Interleave the three in rounds so drifting machine load hits all alike.
+            typed, bare, copied = [], [], []
+            for _ in range(ROUNDS):
+                bare += bare_rtts(size, n // ROUNDS)
+                t, encoded = asyncio.run(typed_rtts(size, n // ROUNDS))
                 typed += t
+                copied += bare_rtts(size, n // ROUNDS, copy=True)
             row = {"payload": label, "encoded_bytes": encoded, "condition": "loaded" if loaded else "idle",
                    "bare_p50_ms": pct(bare, 50), "bare_p99_ms": pct(bare, 99),
+                   "copy_p50_ms": pct(copied, 50), "copy_p99_ms": pct(copied, 99),
                    "typed_p50_ms": pct(typed, 50), "typed_p99_ms": pct(typed, 99)}
             row["added_p50_us"] = (row["typed_p50_ms"] - row["bare_p50_ms"]) * 1e3
             row["ratio_p50"] = row["typed_p50_ms"] / row["bare_p50_ms"]
@@ -185,8 +211,8 @@ def main() -> int:
     parser.add_argument("--out", default="bench/results/bus_latency.json")
     args = parser.parse_args()
     rows = measure(args.n, loaded=False) + measure(args.n, loaded=True)
-    header = (f"{'payload':>8} {'cond':>6} {'bare p50':>9} {'bare p99':>9} {'typed p50':>10} "
-              f"{'typed p99':>10} {'added p50':>10} {'ratio':>6}  target")
+    header = (f"{'payload':>8} {'cond':>6} {'bare p50':>9} {'bare p99':>9} {'copy p50':>9} "
+              f"{'typed p50':>10} {'typed p99':>10} {'added p50':>10} {'ratio':>6}  target")
     print(header)
     print("-" * len(header))
     for r in rows:
@@ -197,7 +223,7 @@ def main() -> int:
         else:
             target = ""
         print(f"{r['payload']:>8} {r['condition']:>6} {r['bare_p50_ms']:8.3f}ms {r['bare_p99_ms']:8.3f}ms "
-              f"{r['typed_p50_ms']:9.3f}ms {r['typed_p99_ms']:9.3f}ms {r['added_p50_us']:8.1f}us "
+              f"{r['copy_p50_ms']:8.3f}ms {r['typed_p50_ms']:9.3f}ms {r['typed_p99_ms']:9.3f}ms {r['added_p50_us']:8.1f}us "
               f"{r['ratio_p50']:6.2f}  {target}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -1,7 +1,15 @@
-"""Numeric arrays on the wire: little-endian bytes plus shape and dtype."""
+"""Numeric arrays on the wire: little-endian bytes plus shape and dtype.
+
+Binary fields (``NDArray.data``, ``CameraFrame.data``) are typed :data:`Blob`: a
+message built in Python holds whatever bytes-like object it was given (usually
+``bytes``); a decoded message holds a read-only ``memoryview`` into the received
+payload, so a 300 KB frame is not copied again on decode. Both work with
+``len``, ``bytes()``, ``==``, slicing, ``hash`` and ``numpy.frombuffer``.
+"""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import msgspec
@@ -9,27 +17,45 @@ import numpy as np
 
 # The dtypes allowed on the wire (little-endian numpy type strings).
 ALLOWED_DTYPES = frozenset({"<f8", "<f4", "<i8", "<i4", "<i2", "|i1", "|u1", "<u2", "<u4", "|b1"})
+# Item sizes looked up once: validation runs on every decode, np.dtype() per array is not free.
+_ITEMSIZE = {d: np.dtype(d).itemsize for d in ALLOWED_DTYPES}
 # Refuse arrays larger than this many bytes: a hostile payload must not exhaust memory.
 MAX_ARRAY_BYTES = 64 * 1024 * 1024
+# numpy 1.x's limit; also bounds the exact (big-int) size product below.
+MAX_NDIM = 32
+
+# msgspec decodes a ``memoryview`` field as a view into the input buffer (no copy); the
+# view holds a reference to that buffer, so it stays valid as long as the message does.
+# codec.decode only hands msgspec immutable ``bytes``, so the view can never change.
+Blob = memoryview
+
+
+def nbytes(data: bytes | bytearray | memoryview) -> int:
+    """Size in bytes (``len`` of a memoryview counts items, not bytes)."""
+    return data.nbytes if isinstance(data, memoryview) else len(data)
 
 
 class NDArray(msgspec.Struct, frozen=True):
     """A numeric array: raw little-endian bytes, shape and numpy dtype string."""
 
-    data: bytes
+    data: Blob  # bytes when built here, a read-only memoryview when decoded
     shape: list[int]
     dtype: str
 
     def __post_init__(self) -> None:
         if self.dtype not in ALLOWED_DTYPES:
             raise ValueError(f"dtype {self.dtype!r} is not allowed (allowed: {sorted(ALLOWED_DTYPES)})")
+        if len(self.shape) > MAX_NDIM:
+            raise ValueError(f"{len(self.shape)} dimensions exceed {MAX_NDIM}")
         if any(n < 0 for n in self.shape):
             raise ValueError(f"negative dimension in shape {self.shape}")
-        if len(self.data) > MAX_ARRAY_BYTES:
-            raise ValueError(f"array of {len(self.data)} bytes exceeds {MAX_ARRAY_BYTES}")
-        expected = int(np.prod(self.shape, dtype=np.int64)) * np.dtype(self.dtype).itemsize
-        if expected != len(self.data):
-            raise ValueError(f"shape {self.shape} of {self.dtype} needs {expected} bytes, got {len(self.data)}")
+        size = nbytes(self.data)
+        if size > MAX_ARRAY_BYTES:
+            raise ValueError(f"array of {size} bytes exceeds {MAX_ARRAY_BYTES}")
+        # Python ints: a hostile shape cannot overflow into a small, matching product.
+        expected = math.prod(self.shape) * _ITEMSIZE[self.dtype]
+        if expected != size:
+            raise ValueError(f"shape {self.shape} of {self.dtype} needs {expected} bytes, got {size}")
 
     @classmethod
     def of(cls, array: Any, dtype: str | None = None) -> NDArray:
@@ -57,4 +83,11 @@ class NDArray(msgspec.Struct, frozen=True):
 
 def is_finite(values: Any) -> bool:
     """True when every value is a finite number."""
+    if type(values) in (tuple, list):
+        # A few plain numbers (intrinsics, poses, every decode): numpy's per-call overhead
+        # would dominate. Anything else (nested, strings, huge ints) takes the numpy path.
+        try:
+            return all(map(math.isfinite, values))
+        except (TypeError, OverflowError):
+            pass
     return bool(np.all(np.isfinite(np.asarray(values, dtype=float))))

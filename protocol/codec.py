@@ -48,8 +48,20 @@ def encode(msg: Message) -> bytes:
     return _encoder.encode(msg)
 
 
+def encode_into(msg: Message, buffer: bytearray) -> None:
+    """Message to msgpack in ``buffer`` (resized to fit; its allocation is kept for reuse)."""
+    _encoder.encode_into(msg, buffer)
+
+
 def decode(payload: bytes | bytearray | memoryview, cls: type[T], key: str = "") -> T:
-    """msgpack bytes to a validated message; raises DecodeError."""
+    """msgpack bytes to a validated message; raises DecodeError.
+
+    Binary fields of the result are views into ``payload`` (no copy), so anything but
+    immutable ``bytes`` is copied first: a view into a buffer its owner later reuses
+    would silently change under the message.
+    """
+    if type(payload) is not bytes:
+        payload = bytes(payload)
     dec = _decoders.get(cls)
     if dec is None:
         dec = _decoders[cls] = msgspec.msgpack.Decoder(cls)

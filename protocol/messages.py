@@ -12,7 +12,7 @@ from typing import ClassVar, Literal
 
 import msgspec
 
-from protocol.arrays import NDArray, is_finite
+from protocol.arrays import Blob, NDArray, is_finite, nbytes
 from protocol.kinect import N_JOINTS
 
 
@@ -117,7 +117,7 @@ class CameraFrame(Message):
     height: int
     encoding: Literal["rgb8", "32FC1", "mono8"]
     step: int
-    data: bytes
+    data: Blob  # bytes when built here, a read-only memoryview into the payload when decoded
     fx: float
     fy: float
     cx: float
@@ -133,8 +133,8 @@ class CameraFrame(Message):
         bpp = self.BYTES_PER_PIXEL[self.encoding]
         if self.step != self.width * bpp:
             raise ValueError(f"step {self.step} != width*{bpp}")
-        if len(self.data) != self.step * self.height:
-            raise ValueError(f"data has {len(self.data)} bytes, expected {self.step * self.height}")
+        if nbytes(self.data) != self.step * self.height:
+            raise ValueError(f"data has {nbytes(self.data)} bytes, expected {self.step * self.height}")
         _finite("intrinsics", self.fx, self.fy, self.cx, self.cy)
         if len(self.position) != 3 or len(self.orientation) != 4:
             raise ValueError("camera pose needs 3 position and 4 quaternion values")

@@ -13,6 +13,7 @@ import asyncio
 import contextlib
 import dataclasses
 import inspect
+import itertools
 import json
 import logging
 import os
@@ -210,6 +211,11 @@ class Counters:
 
 # --------------------------------------------------------------------------- publishers
 
+# A publisher keeps its encode buffers up to this size (a depth frame is ~1.2 MB); a rare
+# bigger message (a demonstration, a model) gets a buffer that is dropped after the put.
+_KEEP_BUFFER_BYTES = 4 * 1024 * 1024
+
+
 class Publisher:
     """A typed publisher: stamps the header (seq, source, time) and counts what it sends."""
 
@@ -218,7 +224,11 @@ class Publisher:
         self.key = key
         self.type = msg_type
         self._node = node
-        self._seq = 0
+        self._seq = itertools.count(1)  # next() is atomic under the GIL: safe from any thread
+        # Encode buffers reused across puts: a large message is encoded into memory that is
+        # already allocated (and warm) instead of a fresh bytes object each time. A pool, not
+        # one buffer, because put may be called from several threads at once.
+        self._buffers: list[bytearray] = []
         self._pub = node.session.declare_publisher(
             key, express=express,
             congestion_control=zenoh.CongestionControl.BLOCK if node.keys.parse(key)[0].kind
@@ -230,11 +240,21 @@ class Publisher:
         if self.type is not None and not isinstance(msg, self.type):
             raise TypeError(f"{self.key} carries {self.type.__name__}, not {type(msg).__name__}")
         if restamp:
-            self._seq += 1
             h = msg.header
             msg.header = Header(stamp_ns=h.stamp_ns or self._node.now_ns(),
-                                frame_id=h.frame_id, seq=self._seq, source=self._node.name)
-        self._pub.put(codec.encode(msg))
+                                frame_id=h.frame_id, seq=next(self._seq), source=self._node.name)
+        try:
+            buf = self._buffers.pop()  # list.pop is atomic under the GIL
+        except IndexError:
+            buf = bytearray()
+        try:
+            codec.encode_into(msg, buf)
+            # Zenoh copies the payload into its own buffer while converting the argument,
+            # before put releases the GIL, so buf is free again as soon as put returns.
+            self._pub.put(buf)
+        finally:
+            if len(buf) <= _KEEP_BUFFER_BYTES:
+                self._buffers.append(buf)
         self._node.counters.outgoing(self.key)
 
     def undeclare(self) -> None:
@@ -243,6 +263,8 @@ class Publisher:
 
 
 # --------------------------------------------------------------------------- the node
+
+_MAX_CACHED_KEYS = 4096  # concrete keys whose message type a node remembers
 
 @dataclass
 class NodeConfig:
@@ -286,6 +308,7 @@ class Node:
         self.session: zenoh.Session = None  # type: ignore[assignment]
         self.loop: asyncio.AbstractEventLoop = None  # type: ignore[assignment]
         self._declared: list[Any] = []
+        self._types: dict[str, type[Message]] = {}  # key -> message type, filled as keys arrive
         self._publishers: list[Publisher] = []
         self._tasks: list[asyncio.Task[Any]] = []
         self._stop: asyncio.Event | None = None
@@ -342,25 +365,43 @@ class Node:
         else:
             deliver = self._coalescing(handler)
 
+        types = self._types
+        call_soon = loop.call_soon_threadsafe
+        incoming = self.counters.incoming
+
         def on_sample(sample: zenoh.Sample) -> None:
-            # Runs on a Zenoh thread: decode here, hand over to the loop.
+            # Runs on a Zenoh thread holding the GIL, which every other Zenoh callback and
+            # the loop wait for: keep it short. Decode here (so the loop never sees a bad
+            # payload), hand over to the loop.
             key = str(sample.key_expr)
-            self.counters.incoming(key)
+            incoming(key)
             try:
-                msg_type = self.keys.type_of(key)
-                if msg_type is None:
-                    raise codec.DecodeError(key, "?", "", "key carries no message type")
+                msg_type = types.get(key) or self._type_of(key)
+                # to_bytes is the one copy on receive: this zenoh build's ZBytes has no
+                # buffer protocol. The result is immutable and owned by Python, so the
+                # message's binary fields (views into it) stay valid after this callback
+                # returns, whatever Zenoh does with the sample's own memory.
                 msg = codec.decode(sample.payload.to_bytes(), msg_type, key)
             except (codec.DecodeError, LookupError) as err:
                 self.counters.bad_payload(key, str(err))
                 return
             with contextlib.suppress(RuntimeError):  # loop closed during shutdown
-                loop.call_soon_threadsafe(deliver, key, msg)
+                call_soon(deliver, key, msg)
 
         self._declared.append(self.session.declare_subscriber(key_expr, on_sample))
         if handler is not None and via_inbox:
             self.spawn(self._dispatch(inbox, handler), name=f"dispatch {key_expr}")
         return inbox
+
+    def _type_of(self, key: str) -> type[Message]:
+        """The message type of a concrete key, remembered: parsing a key tries every
+        template's regex, too slow to repeat for each message."""
+        msg_type = self.keys.type_of(key)
+        if msg_type is None:
+            raise codec.DecodeError(key, "?", "", "key carries no message type")
+        if len(self._types) < _MAX_CACHED_KEYS:  # wildcards could match unboundedly many
+            self._types[key] = msg_type
+        return msg_type
 
     def _call(self, handler: Handler, key: str, msg: Message) -> None:
         try:

@@ -170,3 +170,60 @@ def test_decode_error_type_is_single() -> None:
         assert err.key == "k" and err.type_name == "Health"
     else:
         raise AssertionError("garbage decoded")
+
+
+class FrameTalker(Node):
+    kind = "frame_talker"
+    outputs = ("camera_rgb", "task_cmd")
+
+    async def setup(self) -> None:
+        self.frames = self.publisher(self.keys.camera("head_camera", "rgb"))
+        self.cmd = self.publisher(self.keys.task_cmd)
+
+
+class FrameListener(Node):
+    kind = "frame_listener"
+    inputs = ("camera_rgb", "task_cmd")
+
+    async def setup(self) -> None:
+        self.frames = self.subscribe(self.keys.camera("head_camera", "rgb"), delivery="fifo")
+        self.skills: list[str] = []
+        self.subscribe(self.keys.task_cmd, lambda k, msg: self.skills.append(msg.skill))
+
+
+def _frame(fill: int, n: int = 300 * 1024) -> m.CameraFrame:
+    return m.CameraFrame(camera="head_camera", width=n // 3, height=1, encoding="rgb8",
+                         step=n // 3 * 3, data=bytes([fill]) * (n // 3 * 3),
+                         fx=1.0, fy=1.0, cx=0.0, cy=0.0)
+
+
+async def test_large_frames_kept_by_a_handler_keep_their_content(bus) -> None:
+    """Decoded frames view their payload without a copy: each must still hold its own
+    bytes long after its Zenoh callback returned and later frames arrived."""
+    listener, talker = FrameListener(bus=bus), FrameTalker(bus=bus)
+    async with running(listener, talker):
+        for fill in range(1, 6):
+            talker.frames.put(_frame(fill))
+            await asyncio.sleep(0.02)  # DROP congestion control: do not burst sensor frames
+        got = [(await asyncio.wait_for(listener.frames.get(), 3))[1] for _ in range(5)]
+        await asyncio.sleep(0.1)
+    for fill, frame in enumerate(got, start=1):
+        assert isinstance(frame.data, memoryview)
+        img = np.frombuffer(frame.data, np.uint8)
+        assert img.size == 300 * 1024 and (img == fill).all()
+        assert frame.header.seq == fill and frame.header.source == "frame_talker"
+
+
+async def test_publisher_is_safe_from_several_threads(bus) -> None:
+    """The encode buffers are pooled per publisher; concurrent puts must not mix them."""
+    listener, talker = FrameListener(bus=bus), FrameTalker(bus=bus)
+    async with running(listener, talker):
+        def burst(t: int) -> None:
+            for i in range(25):
+                talker.cmd.put(m.TaskCommand(command="teach", skill=f"{t}-{i}-" + "x" * (i * 40)))
+
+        await asyncio.gather(*(asyncio.to_thread(burst, t) for t in range(4)))
+        assert await _until(lambda: len(listener.skills) == 100, 5)
+    assert sorted(listener.skills) == sorted(f"{t}-{i}-" + "x" * (i * 40)
+                                             for t in range(4) for i in range(25))
+    assert talker.counters.msgs_out[talker.keys.task_cmd] == 100

@@ -236,3 +236,79 @@ def test_every_template_parses_back() -> None:
     for spec in SPECS:
         params = {name: "x1" for name in spec.regex.groupindex}
         assert k.parse(k.build(spec.name, **params))[0] is spec
+
+
+# --------------------------------------------------------------------------- zero-copy binary fields
+
+def _frame(data: bytes) -> m.CameraFrame:
+    return m.CameraFrame(camera="head_camera", width=len(data), height=1, encoding="mono8",
+                         step=len(data), data=data, fx=1.0, fy=1.0, cx=0.0, cy=0.0)
+
+
+def test_decoded_binary_fields_view_the_payload_and_act_like_bytes() -> None:
+    data = bytes(range(256)) * 4
+    payload = codec.encode(_frame(data))
+    frame = codec.decode(payload, m.CameraFrame, "k")
+    # No copy: a read-only view into the payload, which it keeps alive.
+    assert isinstance(frame.data, memoryview) and frame.data.readonly
+    assert frame.data.obj is payload
+    assert frame.data == data and bytes(frame.data) == data and len(frame.data) == len(data)
+    assert np.array_equal(np.frombuffer(frame.data, np.uint8), np.frombuffer(data, np.uint8))
+    assert frame == _frame(data)
+    skel = _skeleton()
+    back = codec.decode(codec.encode(skel), m.SkeletonFrame, "k")
+    assert isinstance(back.positions.data, memoryview)
+    assert back == skel and hash(frame.data) == hash(data)
+    assert not back.positions.numpy().flags.writeable  # as with bytes: read-only
+    # Re-encoding a decoded message and its JSON forms are unchanged.
+    assert codec.encode(frame) == payload
+    assert codec.to_json(frame) == codec.to_json(_frame(data))
+    assert codec.from_json(codec.to_json(frame), m.CameraFrame) == frame
+
+
+def test_decode_from_a_mutable_buffer_copies_it() -> None:
+    buf = bytearray(codec.encode(_frame(b"\x01" * 64)))
+    views = [codec.decode(buf, m.CameraFrame), codec.decode(memoryview(buf), m.CameraFrame)]
+    buf[-80:] = b"\x00" * 80  # the owner reuses its buffer ...
+    for frame in views:  # ... the messages must not change with it
+        assert bytes(frame.data) == b"\x01" * 64
+
+
+def test_encode_into_matches_encode_and_keeps_its_allocation() -> None:
+    big, small = _frame(bytes(300_000)), m.TaskCommand(command="teach")
+    buf = bytearray()
+    codec.encode_into(big, buf)
+    assert bytes(buf) == codec.encode(big)
+    codec.encode_into(small, buf)
+    assert bytes(buf) == codec.encode(small)
+
+
+def test_array_sizes_count_bytes_not_items() -> None:
+    a = np.arange(6.0)
+    assert NDArray(memoryview(a), [6], "<f8").numpy().tolist() == a.tolist()
+    with pytest.raises(ValueError, match="needs 48 bytes"):
+        NDArray(memoryview(a)[:3], [6], "<f8")
+    with pytest.raises(ValueError, match="bytes, expected"):
+        m.CameraFrame(camera="c", width=2, height=1, encoding="32FC1", step=8,
+                      data=memoryview(np.zeros(1, "<f4")), fx=1, fy=1, cx=0, cy=0)
+
+
+@pytest.mark.parametrize("shape", [[2**32, 2**32], [2**64 - 1], [2**62, 4], [2**31] * 8, [1] * 33])
+def test_overflowing_shapes_refused(shape: list[int]) -> None:
+    payload = msgspec.msgpack.encode({"data": b"", "shape": shape, "dtype": "<f8"})
+    with pytest.raises(msgspec.ValidationError):
+        msgspec.msgpack.decode(payload, type=NDArray)
+
+
+def test_binary_fields_schema_is_base64_string() -> None:
+    props = codec.json_schema(m.CameraFrame)["$defs"]["CameraFrame"]["properties"]
+    assert props["data"] == {"type": "string", "contentEncoding": "base64"}
+
+
+@pytest.mark.parametrize("values", [(1.0, 2), [math.nan], (math.inf,), [[1.0, 2.0], [3.0, math.nan]],
+                                    [np.float32(1)], [np.float64("nan")], (), (True,),
+                                    np.array([1.0, np.nan]), ["1.5"]])
+def test_is_finite_fast_path_agrees_with_numpy(values) -> None:
+    from protocol.arrays import is_finite
+
+    assert is_finite(values) == bool(np.all(np.isfinite(np.asarray(values, dtype=float))))
