@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 from dataclasses import dataclass
 
 from protocol import codec
+from protocol.messages import CameraFrame
 from services.recorder.mcap_io import McapRecorder, read_recording
 from services.runtime import Node, NodeConfig, Publisher
 
@@ -17,11 +19,14 @@ class RecorderConfig(NodeConfig):
     keys: str = ""  # key expression to record; empty = lfd/{robot}/**
     duration_s: float = 0.0  # stop after this long; 0 = until stopped
     flush_period_s: float = 1.0  # chunk flush period: what a SIGKILL can lose at most
+    camera_rate_hz: float = 2.0  # camera frames kept per camera key per second (0 = every one: ~10 MB/s)
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.duration_s < 0 or self.flush_period_s <= 0:
             raise ValueError("duration_s must be >= 0 and flush_period_s > 0")
+        if not (self.camera_rate_hz >= 0 and math.isfinite(self.camera_rate_hz)):
+            raise ValueError(f"camera_rate_hz must be >= 0, got {self.camera_rate_hz}")
 
 
 class RecorderNode(Node):
@@ -34,13 +39,25 @@ class RecorderNode(Node):
 
     async def setup(self) -> None:
         self.recorder = McapRecorder(self.config.output, flush_period_s=self.config.flush_period_s)
+        self.camera_skipped = 0  # frames left out by camera_rate_hz
+        self._camera_last: dict[str, float] = {}  # key -> stamp (s) of the last frame kept
         self.subscribe_raw(self.config.keys or self.keys.everything, self._on_payload)
 
     def _on_payload(self, key: str, payload: bytes) -> None:
         msg_type = self.keys.type_of(key)
         if msg_type is None:
             return
-        self.recorder.write(key, codec.decode(payload, msg_type, key))
+        msg = codec.decode(payload, msg_type, key)
+        rate = self.config.camera_rate_hz
+        if rate and msg_type is CameraFrame:
+            # By stamp, so a replay at any speed keeps the same frames.
+            t = msg.header.stamp_ns * 1e-9
+            last = self._camera_last.get(key)
+            if last is not None and 0.0 <= t - last < 1.0 / rate:
+                self.camera_skipped += 1
+                return
+            self._camera_last[key] = t
+        self.recorder.write(key, msg)
 
     async def main(self) -> None:
         started = time.monotonic()
@@ -50,7 +67,8 @@ class RecorderNode(Node):
 
     async def teardown(self) -> None:
         self.recorder.close()
-        self.log.info("recorded %d messages to %s", self.recorder.count, self.config.output)
+        self.log.info("recorded %d messages to %s (%d camera frames left out by camera_rate_hz)",
+                      self.recorder.count, self.config.output, self.camera_skipped)
 
 
 @dataclass

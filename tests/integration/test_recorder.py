@@ -15,7 +15,7 @@ import numpy as np
 from mcap.reader import make_reader
 
 from protocol.arrays import NDArray
-from protocol.messages import CameraFrame, SkeletonFrame, TaskCommand
+from protocol.messages import CameraFrame, Header, SkeletonFrame, TaskCommand
 from services.recorder.mcap_io import read_recording
 from services.recorder.node import RecorderConfig, RecorderNode, ReplayConfig, ReplayNode
 from services.runtime import Node
@@ -139,3 +139,23 @@ def test_sigkilled_recorder_leaves_readable_file(port, tmp_path) -> None:
                 p.wait()
     commands = [r for r in read_recording(path) if r.key.endswith("task/cmd")]
     assert len(commands) == 50, f"read back {len(commands)} of 50 after SIGKILL"
+
+
+async def test_camera_frames_are_thinned_by_stamp_everything_else_kept(bus, tmp_path) -> None:
+    path = tmp_path / "c.mcap"
+    recorder = RecorderNode(RecorderConfig(output=str(path), camera_rate_hz=2.0), bus)
+    source = Source(bus=bus)
+    async with running(recorder, source):
+        for i in range(30):  # 2 s of a 15 Hz camera, by stamp
+            stamp = 10**9 + i * 66_666_667
+            source.rgb.put(CameraFrame(header=Header(stamp_ns=stamp), camera="head_camera",
+                                       width=2, height=1, encoding="rgb8", step=6,
+                                       data=bytes(6), fx=1, fy=1, cx=0, cy=0))
+            source.cmd.put(TaskCommand(command="teach", skill=str(i)))
+            await asyncio.sleep(0.005)
+        await asyncio.sleep(0.3)
+        skipped = recorder.camera_skipped
+    rec = list(read_recording(path))
+    frames = [r for r in rec if isinstance(r.message, CameraFrame)]
+    assert len([r for r in rec if isinstance(r.message, TaskCommand)]) == 30
+    assert len(frames) == 4 and skipped == 26, (len(frames), skipped)  # at 0, 0.53, 1.07, 1.6 s
