@@ -219,6 +219,7 @@ class RobotIO(ABC):
         # Largest press force seen since the goal started: raised at every tick, and by
         # subclasses that see every endpoint message (peaks between ticks count too).
         self.peak_press = 0.0
+        self._window_press = -math.inf  # largest press force since the last press_force_since()
 
     # ---- raw I/O, provided by subclasses
     @abstractmethod
@@ -327,6 +328,19 @@ class RobotIO(ABC):
         ep = self.endpoint()
         return 0.0 if ep is None else self.settings.press_axis_sign * float(ep.force[2])
 
+    def note_press(self, force: float) -> None:
+        """A press-axis force sample (subclasses that see every endpoint message call this)."""
+        self.peak_press = max(self.peak_press, force)
+        self._window_press = max(self._window_press, force)
+
+    def press_force_since(self) -> float:
+        """The largest press force since the last call (or the latest reading): a contact
+        that rings between two command updates shows its peaks, which a guard deciding on
+        the one sample at the update would miss by several newtons."""
+        peak = max(self._window_press, self.press_force())
+        self._window_press = -math.inf
+        return peak
+
     def opening(self) -> float:
         ep = self.endpoint()
         return math.nan if ep is None else float(ep.gripper_opening)
@@ -434,7 +448,7 @@ class Actions:
         else:
             await self.robot.tick()
         r = self.robot
-        r.peak_press = max(r.peak_press, r.press_force())
+        r.note_press(r.press_force())
         ep = r.endpoint()
         # A collision net under every action: a wrist force this large in any direction stops
         # it (the guarded press trips on its own, on the press axis, well before).
@@ -860,13 +874,14 @@ class Actions:
         r = self.robot
         s = self.s
         await self._tick()
+        r.press_force_since()  # the window starts with this press
         gi = motions.GuardedInsert.start(float(r.tcp()[2]), r.now(), s.insert_config())
         q_seed = q_last = r.q()
         touched = False
         lever = np.zeros(2)
         t_last = r.now()
         while True:
-            force = r.press_force()
+            force = r.press_force_since()  # peaks between updates count
             z = float(r.tcp()[2])
             lead = gi.target_z - z
             touched = touched or force >= s.insert_contact_n

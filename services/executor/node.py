@@ -206,7 +206,7 @@ class ExecutorNode(Node):
         if msg.arm == self.config.arm:
             self.robot.ep = msg
             r = self.robot
-            r.peak_press = max(r.peak_press, self.config.press_axis_sign * msg.force[2])
+            r.note_press(self.config.press_axis_sign * msg.force[2])
 
     def on_objects(self, key: str, msg: ObjectDetections) -> None:
         by_label: dict[str, ObjectDetection] = {}
