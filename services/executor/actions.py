@@ -262,11 +262,19 @@ class RobotIO(ABC):
             if self.now() >= self._next_tick:
                 break
         # A quarter of a period of slack absorbs jitter in the joint-state stamps.
-        self._next_tick = self.now() + 0.75 * self.period
+        self.mark_tick()
 
     def restart_clock(self) -> None:
         """Forget the tick schedule (a new goal starts on the next joint state)."""
         self._next_tick = -math.inf
+
+    def next_tick_due(self) -> float:
+        """Robot time at which the next regular command is due."""
+        return self._next_tick
+
+    def mark_tick(self) -> None:
+        """A command goes out now, off the regular schedule: the next is due a period later."""
+        self._next_tick = self.now() + 0.75 * self.period
 
     def send(self, target: np.ndarray | None, target_stamp: float | None = None) -> SafeCommand:
         """Command ``target`` through the safety layer; ``target_stamp`` (s, robot clock) feeds
@@ -577,9 +585,17 @@ class Actions:
         t_start = r.now()
         started = False
         sent = 0
+        sent_stamp = -math.inf  # stamp of the newest target forwarded
         while True:
-            await self._tick()
+            # Every joint state (100 Hz), not every command tick: a fresh target goes out on
+            # the first state after it arrives (the teacher sees the robot 0-10 ms sooner);
+            # without one, commands (holds) keep the tick rate.
+            await self._tick(every_state=True)
             latest = mapped()
+            fresh = latest is not None and latest[1] > sent_stamp
+            if not fresh and r.now() < r.next_tick_due():
+                continue
+            r.mark_tick()
             if latest is None or r.now() - latest[1] > self.s.deadman_s:
                 if started:
                     age = math.inf if latest is None else r.now() - latest[1]
@@ -594,6 +610,7 @@ class Actions:
             q, stamp = latest
             cmd = r.send(q, stamp)
             sent += 1
+            sent_stamp = stamp
             if cmd.held:
                 # The safety layer refused the target (non-finite, wrong shape, clock jump):
                 # a fault, so stop following rather than wait for a better one.
