@@ -71,7 +71,7 @@ class MapperNode(Node):
     def on_frame(self, key: str, frame: SkeletonFrame) -> None:
         positions = frame.positions.numpy()
         states = frame.states.numpy()
-        result = map_frame(positions, states, self.mapping)
+        result = map_frame(positions, states, self.mapping, self.config.arms)  # only these arms
         for arm in self.config.arms:
             res = result.arms[arm]
             # The teacher's hand that drives this robot arm (the other one in mirror mode).

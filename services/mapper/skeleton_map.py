@@ -31,6 +31,7 @@ Pure: arrays in, arrays out; no I/O.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -155,77 +156,202 @@ class BatchMapResult:
     arms: tuple[str, ...] = ARMS
 
 
-def _norm(v: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.einsum("...i,...i->...", v, v))
+# --- the equations, once, over either backend ------------------------------------------------
+#
+# A vector is three components (x, y, z), and a component is either a float (one frame, used by
+# map_frame: plain Python maths, ~20x faster than numpy on (1, 3) arrays) or a (T,) array (T
+# frames, used by map_batch). The vector algebra below is plain arithmetic, which both kinds of
+# component support; the few operations that differ (square root, atan2, choosing the first
+# failing check, ...) come from a backend, _FloatOps or _ArrayOps. So eq. 4.1-4.10 and the
+# degeneracy checks exist once, in _right_formula; tests/unit/test_skeleton_map.py still checks
+# that the two backends agree (random, constructed and degenerate poses), since math and numpy
+# may round differently in the last digit and choose the reason in different ways.
+
+Vec = tuple  # (x, y, z); components are all floats or all (T,) arrays
 
 
-def _angle(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Angle between vectors along the last axis, in [0, pi]; atan2 stays accurate near 0 and
-    pi where arccos of the normalised dot product loses digits."""
-    return np.arctan2(_norm(np.cross(u, v)), np.einsum("...i,...i->...", u, v))
+def _sub(a: Vec, b: Vec) -> Vec:
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
 
 
-def _right_formula(head: np.ndarray, torso: np.ndarray, s: np.ndarray, s_other: np.ndarray,
-                   e: np.ndarray, h: np.ndarray, cfg: MapperConfig
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Eq. 4.1-4.10 for a right arm on (T, 3) points: angles (T, 4), reason (T,), detail (T,)."""
-    # Missing joints are NaN and degenerate ones divide by ~0: every such frame is flagged
-    # below, so the floating-point warnings carry no information.
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        v_het = torso - head
-        v_se = e - s
-        v_eha = h - e
-        v_ss = s_other - s
-        n1 = np.cross(v_se, v_het)
-        n2 = np.cross(v_se, v_eha)
-        t = head.shape[0]
-        reason = np.zeros(t, dtype=np.int8)
-        detail = np.full(t, np.nan)
-        lengths = np.stack([_norm(v_het), _norm(v_se), _norm(v_eha), _norm(v_ss)], axis=-1)
-        shortest = lengths.min(axis=-1)
-        sin_min = math.sin(math.radians(cfg.min_angle_deg))
-        sin1 = _norm(n1) / (lengths[:, 1] * lengths[:, 0])
-        sin2 = _norm(n2) / (lengths[:, 1] * lengths[:, 2])
-        # Checked in order of severity; the first failing check names the reason.
-        pts = np.concatenate([head, torso, s, s_other, e, h], axis=-1)
-        missing = ~np.isfinite(pts).all(axis=-1)
-        huge = ~missing & (np.abs(pts).max(axis=-1) > _MAX_COORD)
-        missing_or_huge = missing | huge
-        short = ~missing_or_huge & (shortest < cfg.min_segment)
-        along = ~missing_or_huge & ~short & (sin1 < sin_min)
-        straight = ~missing_or_huge & ~short & ~along & (sin2 < sin_min)
-        reason[straight] = Reason.ARM_STRAIGHT
-        detail[straight] = np.degrees(np.arcsin(np.clip(sin2[straight], 0.0, 1.0)))
-        reason[along] = Reason.UPPER_ARM_ALONG_BODY
-        detail[along] = np.degrees(np.arcsin(np.clip(sin1[along], 0.0, 1.0)))
-        reason[short] = Reason.SHORT_SEGMENT
-        detail[short] = shortest[short]
-        reason[huge] = Reason.OUT_OF_RANGE
-        reason[missing] = Reason.MISSING_JOINT
-
-        theta0 = _angle(n1, v_ss)
-        theta1 = _angle(v_het, v_se)
-        theta2 = _angle(n1, n2)
-        theta3 = _angle(v_se, v_eha)
-        if cfg.signed_s0:
-            # Positive when the arm is on the outer side of straight ahead (about "up" = -V_het).
-            sign = np.einsum("ti,ti->t", np.cross(n1, v_ss), -v_het)
-            theta0 = np.where(sign < 0.0, -theta0, theta0)
-        if cfg.signed_e0:
-            # Positive when the forearm swings towards the body's midline (Baxter's +E0 for the
-            # right arm).
-            sign = np.einsum("ti,ti->t", np.cross(n1, n2), v_se)
-            theta2 = np.where(sign < 0.0, -theta2, theta2)
-        out = np.stack([cfg.w_s0 * (math.pi / 4 - theta0), cfg.w_s1 * (math.pi / 2 - theta1),
-                        cfg.w_e0 * theta2, cfg.w_e1 * theta3], axis=-1)
-    # Belt and braces: whatever slipped through the checks must not become a NaN command.
-    leak = (reason == Reason.OK) & ~np.isfinite(out).all(axis=-1)
-    reason[leak] = Reason.OUT_OF_RANGE
-    return out, reason, detail
+def _dot(a: Vec, b: Vec):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-_MIRROR_X = np.array([-1.0, 1.0, 1.0])  # any reflection would do; angles are rotation-invariant
-_MIRROR_Q = np.array([-1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0])  # Baxter right <-> left joints
+def _cross(a: Vec, b: Vec) -> Vec:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+class _FloatOps:
+    """Backend for one frame: components are Python floats."""
+
+    sqrt = staticmethod(math.sqrt)
+    atan2 = staticmethod(math.atan2)
+    asin = staticmethod(math.asin)
+
+    @staticmethod
+    def div(a: float, b: float) -> float:
+        # numpy gives inf or NaN for x / 0; either way the frame has already failed the
+        # segment-length check, so any non-number will do.
+        return a / b if b else math.nan
+
+    @staticmethod
+    def clip01(x: float) -> float:
+        return min(max(x, 0.0), 1.0)  # NaN stays NaN
+
+    @staticmethod
+    def where(cond: bool, a: float, b: float) -> float:
+        return a if cond else b
+
+    @staticmethod
+    def shortest(*lengths: float) -> float:
+        return min(lengths)
+
+    @staticmethod
+    def bad_points(pts: list[Vec]) -> tuple[bool, bool]:
+        coords = [c for pt in pts for c in pt]
+        if not all(map(math.isfinite, coords)):
+            return True, False
+        return False, max(map(abs, coords)) > _MAX_COORD
+
+    @staticmethod
+    def not_finite(values: Vec) -> bool:
+        return not all(map(math.isfinite, values))
+
+    @staticmethod
+    def first(checks: tuple[tuple[bool, int, float], ...]) -> tuple[int, float]:
+        for failed, code, detail in checks:
+            if failed:
+                return code, detail
+        return Reason.OK, math.nan
+
+
+class _ArrayOps:
+    """Backend for T frames: components are (T,) arrays (call inside np.errstate)."""
+
+    sqrt = staticmethod(np.sqrt)
+    atan2 = staticmethod(np.arctan2)
+    asin = staticmethod(np.arcsin)
+
+    @staticmethod
+    def div(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return a / b
+
+    @staticmethod
+    def clip01(x: np.ndarray) -> np.ndarray:
+        return np.clip(x, 0.0, 1.0)
+
+    @staticmethod
+    def where(cond: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.where(cond, a, b)
+
+    @staticmethod
+    def shortest(*lengths: np.ndarray) -> np.ndarray:
+        return np.min(lengths, axis=0)
+
+    @staticmethod
+    def bad_points(pts: list[Vec]) -> tuple[np.ndarray, np.ndarray]:
+        coords = np.array(pts)  # (6, 3, T)
+        missing = ~np.isfinite(coords).all(axis=(0, 1))
+        return missing, np.abs(coords).max(axis=(0, 1)) > _MAX_COORD
+
+    @staticmethod
+    def not_finite(values: Vec) -> np.ndarray:
+        return ~np.isfinite(np.array(values)).all(axis=0)
+
+    @staticmethod
+    def first(checks: tuple[tuple[np.ndarray, int, np.ndarray | float], ...]
+              ) -> tuple[np.ndarray, np.ndarray]:
+        failed = [c for c, _, _ in checks]
+        reason = np.select(failed, [code for _, code, _ in checks], Reason.OK).astype(np.int8)
+        detail = np.select(failed, [d for _, _, d in checks], math.nan).astype(np.float64)
+        return reason, detail
+
+
+Ops = type[_FloatOps] | type[_ArrayOps]
+
+
+def _angle(ops: Ops, u: Vec, v: Vec):
+    """Angle between u and v in [0, pi]; atan2 stays accurate near 0 and pi where arccos of the
+    normalised dot product loses digits."""
+    c = _cross(u, v)
+    return ops.atan2(ops.sqrt(_dot(c, c)), _dot(u, v))
+
+
+def _right_formula(ops: Ops, pts: list[Vec], cfg: MapperConfig) -> tuple[Vec, object, object]:
+    """Eq. 4.1-4.10 for a right arm on the points (head, torso, shoulder, other shoulder, elbow,
+    hand): (S0, S1, E0, E1), the :class:`Reason` code and its detail, per frame."""
+    head, torso, s, s_other, e, h = pts
+    v_het = _sub(torso, head)
+    v_se = _sub(e, s)
+    v_eha = _sub(h, e)
+    v_ss = _sub(s_other, s)
+    n1 = _cross(v_se, v_het)  # 4.1
+    n2 = _cross(v_se, v_eha)  # 4.6
+    theta0 = _angle(ops, n1, v_ss)  # 4.2
+    theta1 = _angle(ops, v_het, v_se)  # 4.4
+    theta2 = _angle(ops, n1, n2)  # 4.7
+    theta3 = _angle(ops, v_se, v_eha)  # 4.9
+    if cfg.signed_s0:
+        # Positive when the arm is on the outer side of straight ahead (about "up" = -V_het,
+        # so negative when (n1 x V_ss) . V_het > 0).
+        theta0 = ops.where(_dot(_cross(n1, v_ss), v_het) > 0.0, -theta0, theta0)
+    if cfg.signed_e0:
+        # Positive when the forearm swings towards the body's midline (Baxter's +E0 for the
+        # right arm).
+        theta2 = ops.where(_dot(_cross(n1, n2), v_se) < 0.0, -theta2, theta2)
+    q4 = (cfg.w_s0 * (math.pi / 4 - theta0), cfg.w_s1 * (math.pi / 2 - theta1),  # 4.3, 4.5
+          cfg.w_e0 * theta2, cfg.w_e1 * theta3)  # 4.8, 4.10
+
+    # Missing joints are NaN and degenerate ones divide by ~0: every such frame fails one of
+    # these checks, so whatever those values came out as is never used.
+    l_het, l_se, l_eha, l_ss = (ops.sqrt(_dot(v, v)) for v in (v_het, v_se, v_eha, v_ss))
+    shortest = ops.shortest(l_het, l_se, l_eha, l_ss)
+    sin1 = ops.div(ops.sqrt(_dot(n1, n1)), l_se * l_het)
+    sin2 = ops.div(ops.sqrt(_dot(n2, n2)), l_se * l_eha)
+    sin_min = math.sin(math.radians(cfg.min_angle_deg))
+    missing, huge = ops.bad_points(pts)
+    reason, detail = ops.first((  # in order of severity: the first failing check names it
+        (missing, Reason.MISSING_JOINT, math.nan),
+        (huge, Reason.OUT_OF_RANGE, math.nan),
+        (shortest < cfg.min_segment, Reason.SHORT_SEGMENT, shortest),
+        (sin1 < sin_min, Reason.UPPER_ARM_ALONG_BODY, _DEG * ops.asin(ops.clip01(sin1))),
+        (sin2 < sin_min, Reason.ARM_STRAIGHT, _DEG * ops.asin(ops.clip01(sin2))),
+        # Belt and braces: whatever slipped through the checks must not become a NaN command.
+        (ops.not_finite(q4), Reason.OUT_OF_RANGE, math.nan),
+    ))
+    return q4, reason, detail
+
+
+_DEG = 180.0 / math.pi
+_OTHER = {"right": "left", "left": "right"}
+
+
+def _teacher_side(robot: str, mirror: bool) -> str:
+    """The teacher's arm that drives the robot's ``robot`` arm."""
+    return _OTHER[robot] if mirror else robot
+
+
+def _map_arm(ops: Ops, joints: Sequence[Vec], robot: str, cfg: MapperConfig
+             ) -> tuple[Vec, object, object]:
+    """Robot arm ``robot``'s 7 joints (W0-W2 fixed), reason code and detail; ``joints[j]`` is
+    joint j's (x, y, z)."""
+    human = _teacher_side(robot, cfg.mirror)
+    s_i, e_i, h_i = HUMAN_ARM[human]
+    pts = [joints[j] for j in (HEAD, TORSO, s_i, HUMAN_ARM[_OTHER[human]][0], e_i, h_i)]
+    if human == "left":
+        # The left arm is the right-arm formula on the mirror image of the body (any
+        # reflection would do; angles are rotation-invariant).
+        pts = [(-x, y, z) for x, y, z in pts]
+    (s0, s1, e0, e1), reason, detail = _right_formula(ops, pts, cfg)
+    w0, w1, w2 = cfg.wrist
+    # The robot's left arm gets Baxter's right <-> left joint mirror.
+    q = (s0, s1, e0, e1, w0, w1, w2) if robot == "right" else (-s0, s1, -e0, e1, -w0, w1, -w2)
+    return q, reason, detail
+
+
+def _accepted_states(cfg: MapperConfig) -> tuple[int, ...]:
+    return (TRACKED, INFERRED) if cfg.accept_inferred else (TRACKED,)
 
 
 def map_batch(positions: np.ndarray, states: np.ndarray | None = None,
@@ -240,32 +366,20 @@ def map_batch(positions: np.ndarray, states: np.ndarray | None = None,
         st = np.asarray(states)
         if st.shape != (t, N_JOINTS):
             raise ValueError(f"states must have shape ({t}, {N_JOINTS}), got {st.shape}")
-        accepted = (st == TRACKED) | ((st == INFERRED) if cfg.accept_inferred else False)
+        accepted = np.isin(st, _accepted_states(cfg))
         # Unaccepted joints become NaN so the finiteness check reports them as missing.
         p = np.where(accepted[:, :, None], p, np.nan)
 
-    wrist_right = np.asarray(cfg.wrist, dtype=np.float64)
+    joints = p.transpose(1, 2, 0)  # joints[j] = (x, y, z) of joint j, each (T,)
     raw = np.full((t, 2, 7), np.nan)
-    ok = np.zeros((t, 2), dtype=bool)
     reason = np.zeros((t, 2), dtype=np.int8)
     detail = np.full((t, 2), np.nan)
-    for side in ("right", "left"):
-        s_i, e_i, h_i = HUMAN_ARM[side]
-        other = HUMAN_ARM["left" if side == "right" else "right"][0]
-        pts = p if side == "right" else p * _MIRROR_X  # left arm: mirror the body first
-        q4, why, det = _right_formula(pts[:, HEAD], pts[:, TORSO], pts[:, s_i], pts[:, other],
-                                      pts[:, e_i], pts[:, h_i], cfg)
-        q = np.concatenate([q4, np.broadcast_to(wrist_right, (t, 3))], axis=-1)
-        # Same-side robot arm unless mirroring; the robot's left arm gets the joint mirror.
-        robot = side if not cfg.mirror else ("left" if side == "right" else "right")
-        if robot == "left":
-            q = q * _MIRROR_Q
-        k = ARMS.index(robot)
-        good = why == Reason.OK
-        raw[:, k] = np.where(good[:, None], q, np.nan)
-        ok[:, k] = good
-        reason[:, k] = why
-        detail[:, k] = det
+    for k, robot in enumerate(ARMS):
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            q, reason[:, k], detail[:, k] = _map_arm(_ArrayOps, joints, robot, cfg)
+        q = np.stack(np.broadcast_arrays(*q), axis=-1)
+        raw[:, k] = np.where((reason[:, k] == Reason.OK)[:, None], q, np.nan)
+    ok = reason == Reason.OK
     angles = clamp_to_limits(raw) if cfg.clamp else raw.copy()
     return BatchMapResult(angles, raw, ok, reason, detail)
 
@@ -289,16 +403,18 @@ class ArmResult:
 
 @dataclass(frozen=True)
 class MapResult:
-    """Both robot arms for one frame; ``ok`` only when both mapped, ``reason`` says why not."""
+    """The requested robot arms for one frame (an arm not requested is None and absent from
+    ``arms``); ``ok`` only when every requested arm mapped, ``reason`` says why not."""
 
     ok: bool
     reason: str
-    right: ArmResult
-    left: ArmResult
+    right: ArmResult | None
+    left: ArmResult | None
     arms: dict[str, ArmResult] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "arms", {"right": self.right, "left": self.left})
+        object.__setattr__(self, "arms", {a: r for a, r in (("right", self.right),
+                                                            ("left", self.left)) if r is not None})
 
 
 def describe(code: int, detail: float, cfg: MapperConfig) -> str:
@@ -312,24 +428,41 @@ def describe(code: int, detail: float, cfg: MapperConfig) -> str:
     return text
 
 
+_NO_JOINT = [math.nan] * 3
+
+
 def map_frame(positions: np.ndarray, states: np.ndarray | None = None,
-              config: MapperConfig | None = None) -> MapResult:
-    """Map one skeleton frame (25, 3) (states (25,) or None). Never returns NaN angles: an arm
-    that cannot be mapped has ``ok=False``, ``angles=None`` and a reason."""
+              config: MapperConfig | None = None, arms: Sequence[str] = ARMS) -> MapResult:
+    """Map one skeleton frame (25, 3) (states (25,) or None) to the robot ``arms`` (default
+    both). Never returns NaN angles: an arm that cannot be mapped has ``ok=False``,
+    ``angles=None`` and a reason. Same results as :func:`map_batch` on the one frame, computed
+    with plain float maths (the vectorised path costs ~0.5 ms per frame in numpy overhead)."""
     cfg = config or MapperConfig()
     p = np.asarray(positions, dtype=np.float64)
     if p.shape != (N_JOINTS, 3):
         raise ValueError(f"positions must have shape ({N_JOINTS}, 3), got {p.shape}")
-    st = None if states is None else np.asarray(states).reshape(1, N_JOINTS)
-    res = map_batch(p[None], st, cfg)
-    arms = []
-    for k, arm in enumerate(ARMS):
-        if res.ok[0, k]:
-            arms.append(ArmResult(arm, True, "", res.angles[0, k].copy(), res.raw[0, k].copy()))
+    if not arms or any(a not in ARMS for a in arms):
+        raise ValueError(f"arms must be names from {ARMS}, got {arms!r}")
+    joints = p.tolist()
+    if states is not None:
+        st = np.asarray(states)
+        if st.size != N_JOINTS:
+            raise ValueError(f"states must have shape ({N_JOINTS},), got {st.shape}")
+        good = _accepted_states(cfg)
+        joints = [xyz if s in good else _NO_JOINT
+                  for xyz, s in zip(joints, st.reshape(N_JOINTS).tolist(), strict=True)]
+    out: dict[str, ArmResult] = {}
+    for arm in ARMS:
+        if arm not in arms:
+            continue
+        q, code, detail = _map_arm(_FloatOps, joints, arm, cfg)
+        if code == Reason.OK:
+            raw = np.array(q)
+            out[arm] = ArmResult(arm, True, "", clamp_to_limits(raw) if cfg.clamp else raw.copy(),
+                                 raw)
         else:
-            human = arm if not cfg.mirror else ("left" if arm == "right" else "right")
-            why = describe(res.reason[0, k], res.detail[0, k], cfg)
-            arms.append(ArmResult(arm, False, f"robot {arm} arm (teacher's {human}): {why}"))
-    right, left = arms
-    reasons = "; ".join(a.reason for a in arms if not a.ok)
-    return MapResult(right.ok and left.ok, reasons, right, left)
+            why = describe(code, detail, cfg)
+            out[arm] = ArmResult(arm, False, f"robot {arm} arm (teacher's "
+                                             f"{_teacher_side(arm, cfg.mirror)}): {why}")
+    reasons = "; ".join(a.reason for a in out.values() if not a.ok)
+    return MapResult(all(a.ok for a in out.values()), reasons, out.get("right"), out.get("left"))

@@ -3,7 +3,9 @@ geometry, mirror mode, clamping and the real recordings."""
 
 from __future__ import annotations
 
+import itertools
 import math
+import timeit
 
 import numpy as np
 import pytest
@@ -16,6 +18,7 @@ from services.mapper.skeleton_map import (
     DEFAULT_W1,
     MapperConfig,
     Reason,
+    describe,
     map_batch,
     map_frame,
 )
@@ -314,7 +317,188 @@ def test_batch_equals_per_frame():
         for k, arm in enumerate(("right", "left")):
             assert one.arms[arm].ok == batch.ok[i, k]
             if batch.ok[i, k]:
-                np.testing.assert_array_equal(one.arms[arm].angles, batch.angles[i, k])
+                np.testing.assert_allclose(one.arms[arm].angles, batch.angles[i, k], rtol=0,
+                                           atol=1e-12)
+
+
+# --- single-frame (float) path == batch (numpy) path ----------------------------------------
+# map_frame runs the same equations as map_batch, with Python floats instead of numpy arrays
+# (skeleton_map._FloatOps vs _ArrayOps); these tests pin the two backends together.
+
+CONFIGS = [MapperConfig(), MapperConfig(mirror=True),
+           MapperConfig(clamp=False), MapperConfig(mirror=True, clamp=False),
+           MapperConfig(signed_s0=True, signed_e0=True, clamp=False),
+           MapperConfig(mirror=True, signed_s0=True, signed_e0=True),
+           MapperConfig(w_s0=0.5, w_s1=2.0, w_e0=1.5, w_e1=0.7, wrist=(0.1, -0.5, 0.2)),
+           MapperConfig(w_s0=1.3, w_e0=0.6, mirror=True, clamp=False, wrist=(-0.2, 0.3, 1.0)),
+           MapperConfig(accept_inferred=False, min_segment=0.1, min_angle_deg=10.0)]
+
+
+def assert_frame_matches_batch(frames: np.ndarray, states: np.ndarray | None,
+                               cfg: MapperConfig) -> int:
+    """map_frame on each frame == map_batch on all of them, for both robot arms (and for each
+    arm on its own): same ok, same reason text, angles and raw to 1e-12. Returns how many arms
+    mapped."""
+    batch = map_batch(frames, states, cfg)
+    for i in range(len(frames)):
+        st_i = None if states is None else states[i]
+        both = map_frame(frames[i], st_i, cfg)
+        assert both.ok == bool(batch.ok[i].all())
+        for k, arm in enumerate(("right", "left")):
+            alone = map_frame(frames[i], st_i, cfg, arms=(arm,))
+            for res in (both.arms[arm], alone.arms[arm]):
+                assert res.ok == batch.ok[i, k], (i, arm, res.reason)
+                if batch.ok[i, k]:
+                    assert res.reason == ""
+                    np.testing.assert_allclose(res.raw, batch.raw[i, k], rtol=0, atol=1e-12)
+                    np.testing.assert_allclose(res.angles, batch.angles[i, k], rtol=0,
+                                               atol=1e-12)
+                else:
+                    human = arm if not cfg.mirror else ("left" if arm == "right" else "right")
+                    want = (f"robot {arm} arm (teacher's {human}): "
+                            + describe(batch.reason[i, k], batch.detail[i, k], cfg))
+                    assert res.reason == want
+                    assert res.angles is None and res.raw is None
+    return int(batch.ok.sum())
+
+
+@pytest.mark.parametrize("cfg", CONFIGS, ids=range(len(CONFIGS)))
+def test_frame_path_matches_batch_on_random_skeletons(cfg):
+    rng = np.random.default_rng(11)
+    frames = np.stack([skeleton(rng.normal(size=3), rng.normal(size=3), rng.normal(size=3),
+                                rng.normal(size=3), bend_forward=rng.uniform(-0.5, 1.2),
+                                upper=rng.uniform(0.02, 0.4), fore=rng.uniform(0.02, 0.4))
+                       for _ in range(150)])
+    frames += rng.normal(scale=0.01, size=frames.shape)  # not exactly symmetric bodies
+    assert assert_frame_matches_batch(frames, None, cfg) > 100
+    states = rng.choice([NOT_TRACKED, INFERRED, TRACKED], p=[0.02, 0.2, 0.78],
+                        size=frames.shape[:2])
+    assert_frame_matches_batch(frames, states, cfg)
+
+
+def constructed_poses() -> np.ndarray:
+    """The poses of the tests above (thesis figures, signs, clamping, degenerate ones)."""
+    r_lat = (math.sin(SMALL_BEND), -math.cos(SMALL_BEND), 0)
+    l_lat = (math.sin(SMALL_BEND), math.cos(SMALL_BEND), 0)
+    fwd = (math.cos(SMALL_BEND), 0, -math.sin(SMALL_BEND))
+    hang = (math.sin(SMALL_BEND), 0, -math.cos(SMALL_BEND))
+    sh = np.array([0.0, -0.18, 1.4])
+    hand, elbow = sh + np.array([0.35, 0.05, -0.4]), sh + np.array([0.08, -0.12, -0.27])
+    poses = [skeleton((0, -1, 0), r_lat, (0, 1, 0), l_lat),
+             skeleton((1, 0, 0), fwd, (1, 0, 0), fwd),
+             *[skeleton((0, 0, -1), hang, (0, 0, -1), hang, bend_forward=math.radians(b))
+               for b in (30.0, 60.0, 80.0)],
+             skeleton((1, 0, 1), (0, 0, 1)),
+             skeleton((1, -0.5, 0), (0.3, 1, -0.2)),
+             skeleton((1, 0.5, 0), (1, 0.5, -0.3)),
+             skeleton((1, -0.3, -0.4), (0.2, 1, 0.1), (0.7, 0.6, -0.2), (0.1, -0.8, 0.5)),
+             skeleton((1, -0.4, -0.3), (0.4, 0.9, 0.2), (0.8, 0.5, -0.6), (1, 0, 0.4)),
+             skeleton((1, -0.3, -0.3), (0.5, 0.5, 0.2)),
+             skeleton(elbow - sh, hand - elbow),
+             skeleton((0.2, -0.1, -1), (1, 0, 0)),
+             skeleton((0, 0, -1), (0.5, 0, -1)),
+             skeleton((1, 0, 0), (1, 0, 0)),
+             skeleton((0, 0, 1), (0, 0.3, 1), (0, 0, 1), (0, 0, -1))]
+    return np.stack(poses)
+
+
+@pytest.mark.parametrize("cfg", CONFIGS, ids=range(len(CONFIGS)))
+def test_frame_path_matches_batch_on_constructed_poses(cfg):
+    assert assert_frame_matches_batch(constructed_poses(), None, cfg) > 0
+
+
+def degenerate_frames() -> tuple[np.ndarray, np.ndarray]:
+    """Frames that each trip one "cannot map" check (or sit just beside it), with states."""
+    base = skeleton((1, -0.3, -0.3), (0.5, 0.5, 0.2), (0.8, 0.5, -0.6), (1, 0, 0.4))
+    frames, states = [], []
+
+    def add(p, st=None):
+        frames.append(p)
+        states.append(np.full(N_JOINTS, TRACKED) if st is None else st)
+
+    for joint in ("Head", "SpineMid", "ShoulderRight", "ShoulderLeft", "ElbowRight",
+                  "HandRight", "ElbowLeft", "HandLeft"):
+        for bad in (np.nan, np.inf, -np.inf, 2e3, 1e200):
+            p = base.copy()
+            p[J[joint], 1] = bad
+            add(p)
+        st_ = np.full(N_JOINTS, TRACKED)
+        st_[J[joint]] = NOT_TRACKED
+        add(base, st_)
+        st_ = st_.copy()
+        st_[J[joint]] = INFERRED
+        add(base, st_)
+    add(base * 1e200)
+    add(np.zeros((N_JOINTS, 3)))
+    for seg, eps in itertools.product((("ElbowRight", "ShoulderRight"), ("HandLeft", "ElbowLeft"),
+                                       ("SpineMid", "Head"), ("ShoulderLeft", "ShoulderRight")),
+                                      (0.0, 1e-9, 0.0299, 0.0301)):
+        p = base.copy()
+        p[J[seg[0]]] = p[J[seg[1]]] + eps * unit((1, 2, 3))
+        add(p)
+    for deg in (0.0, 1e-6, 1.99, 2.01, 5.0, 178.0, 179.99, 180.0):
+        a = math.radians(deg)
+        add(skeleton((math.sin(a), 0, -math.cos(a)), (1, 0, 0), (-math.sin(a), 0, -math.cos(a)),
+                     (1, 0, 0)))  # upper arm near the body axis
+        add(skeleton((1, 0, 0), (math.cos(a), math.sin(a), 0), (1, 0, 0),
+                     (math.cos(a), 0, math.sin(a))))  # elbow near straight (or folded)
+    return np.stack(frames), np.stack(states)
+
+
+@pytest.mark.parametrize("cfg", CONFIGS, ids=range(len(CONFIGS)))
+def test_frame_path_matches_batch_on_degenerate_frames(cfg):
+    frames, states = degenerate_frames()
+    assert_frame_matches_batch(frames, states, cfg)
+    batch = map_batch(frames, states, cfg)
+    for code in Reason:  # every reason occurs
+        assert (batch.reason == code).any(), code.name
+
+
+@settings(max_examples=300, deadline=None)
+@given(pts=st.lists(st.tuples(*[st.one_of(st.floats(-3, 3), st.just(0.0),
+                                          st.just(float("nan")), st.just(float("inf")),
+                                          st.just(1e200))] * 3),
+                    min_size=8, max_size=8),
+       cfg=st.sampled_from(CONFIGS))
+def test_property_frame_path_matches_batch(pts, cfg):
+    p = skeleton((1, 0, 0), (1, 0, 0))
+    for name, xyz in zip(("Head", "SpineMid", "ShoulderRight", "ShoulderLeft", "ElbowRight",
+                          "HandRight", "ElbowLeft", "HandLeft"), pts, strict=True):
+        p[J[name]] = xyz
+    assert_frame_matches_batch(p[None], None, cfg)
+
+
+def test_frame_maps_only_the_requested_arms():
+    p = skeleton((0, 0, -1), (0.5, 0, -1))  # right arm cannot be mapped, left can
+    both = map_frame(p)
+    left = map_frame(p, arms=["left"])
+    assert left.ok and left.reason == "" and left.right is None and list(left.arms) == ["left"]
+    np.testing.assert_array_equal(left.left.angles, both.left.angles)
+    right = map_frame(p, arms=("right",))
+    assert not right.ok and right.reason == both.reason and right.left is None
+    mir = map_frame(p, config=MapperConfig(mirror=True), arms=("left",))
+    assert not mir.ok and "teacher's right" in mir.reason
+    for bad in ((), ("up",), "right"):
+        with pytest.raises(ValueError, match="arms"):
+            map_frame(p, arms=bad)
+
+
+def test_benchmark_frame_path_vs_batch_path():
+    """Prints the per-frame cost (run with -s to see it); no timed assertion."""
+    p = skeleton((1, -0.3, -0.3), (0.5, 0.5, 0.2))
+    states = np.full(N_JOINTS, TRACKED, np.uint8)
+    cfg = MapperConfig()
+
+    def per_frame_us(fn, n):
+        fn()
+        return min(timeit.repeat(fn, number=n, repeat=3)) / n * 1e6
+
+    before = per_frame_us(lambda: map_batch(p[None], states[None], cfg), 100)
+    both = per_frame_us(lambda: map_frame(p, states, cfg), 1000)
+    one = per_frame_us(lambda: map_frame(p, states, cfg, arms=("right",)), 1000)
+    print(f"\nper frame: batch path (old map_frame) {before:.0f} us, map_frame both arms "
+          f"{both:.1f} us, one arm {one:.1f} us")
+    assert map_frame(p, states, cfg).ok
 
 
 @settings(max_examples=200, deadline=None)
