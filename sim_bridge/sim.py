@@ -156,12 +156,14 @@ def default_layout(scene_objects: Sequence[str]) -> Layout:
 
 # `lfd eval`'s trials (issue 6): A within +/-25 cm and B within +/-10 cm of their nominal
 # places (A at x 0.68, y -0.20; B at x 0.67, y -0.37), yaws within +/-15 degrees, cut to the
-# table the head camera sees (x >= 0.60 m) and the right arm reaches pointing down at 38 cm
-# above the table (x <= 0.76 m; at y = 0.05 m only to x = 0.72 m, hence A's x range).
+# table the head camera sees whole (block centres at x >= 0.63 m: the view's edge is at
+# about 0.60 m on the table, and a block cut by it is located millimetres off) and the right
+# arm reaches pointing down at 38 cm above the table (x <= 0.76 m; at y = 0.05 m only to
+# x = 0.72 m, hence A's x range).
 _YAW15 = math.radians(15.0)
 EVAL_RANGES = {
-    "block_a": ((0.60, 0.72), (-0.45, 0.05), (-_YAW15, _YAW15)),
-    "block_b": ((0.60, 0.74), (-0.47, -0.27), (-_YAW15, _YAW15)),
+    "block_a": ((0.63, 0.72), (-0.45, 0.05), (-_YAW15, _YAW15)),
+    "block_b": ((0.63, 0.74), (-0.47, -0.27), (-_YAW15, _YAW15)),
 }
 LAYOUTS = ("default", "eval")
 
@@ -819,21 +821,27 @@ class Simulator:
             d.warning[w].number = 0
 
     def _place_objects(self, rng: np.random.Generator, layout: Layout) -> None:
+        """Draw every object's x, y, yaw from its range; a draw where two objects are
+        closer than ``min_separation`` is drawn again as a whole (placing them one by one
+        could leave no room for the last)."""
         d = self.data
-        placed: list[np.ndarray] = []
-        for name, ((x0, x1), (y0, y1), (w0, w1)) in layout.ranges.items():
+        for name in layout.ranges:
             if name not in self.free_objects:
                 raise KeyError(f"layout names {name!r}, not a free object of this scene")
+        items = list(layout.ranges.items())
+        for _ in range(1000):
+            draw = [(np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)]), rng.uniform(w0, w1))
+                    for _, ((x0, x1), (y0, y1), (w0, w1)) in items]
+            xys = [xy for xy, _ in draw]
+            if all(np.linalg.norm(a - b) >= layout.min_separation
+                   for i, a in enumerate(xys) for b in xys[i + 1:]):
+                break
+        else:
+            raise ValueError(f"could not place {', '.join(layout.ranges)} "
+                             f"{layout.min_separation} m apart within their ranges")
+        for (name, _), (xy, yaw) in zip(items, draw, strict=True):
             adr = self.free_objects[name]
             z_world = d.qpos[adr + 2]
-            for _ in range(1000):
-                xy = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
-                if all(np.linalg.norm(xy - o) >= layout.min_separation for o in placed):
-                    break
-            else:
-                raise ValueError(f"could not place {name} {layout.min_separation} m from the others")
-            placed.append(xy)
-            yaw = rng.uniform(w0, w1)
             p_base, _ = self.world_to_base(np.array([0.0, 0.0, z_world]))
             p, _ = self.base_to_world(np.array([xy[0], xy[1], p_base[2]]))
             d.qpos[adr:adr + 3] = p
