@@ -12,17 +12,27 @@ just before it (the machine is shared: back-to-back pairs and process CPU time m
 ratio steady; wall time is what the real-time factor means).
 
 Then the bridge (``SimBridgeNode``, the real node: its simulation thread, message encoding
-and publishing on a real Zenoh session on loopback to a listener in another process that
-subscribes to everything), as fast as possible, against bare ``mj_step`` of the same model
-in the same run, interleaved over ``--bridge-repeats`` rounds:
-  * idle and moving (arms on the scripted motion, ``motion="scripted"``), cameras off,
+and publishing on a real Zenoh session on loopback), as fast as possible, against bare
+``mj_step`` and the bare ``Simulator`` of the same model in the same run, interleaved over
+``--bridge-repeats`` rounds, each bridge case right after its peer:
+  * idle and moving (arms on the scripted motion, ``motion="scripted"``), cameras off, with
+    a subscriber attached (a listener in another process subscribed to everything: the
+    realistic case, Zenoh then serialises and sends every message),
+  * moving, cameras off, with no subscriber (nobody else on the bus: Zenoh drops the
+    messages at the source),
   * moving with the default cameras (head RGB-D 15 Hz 320x240, wrists RGB 5 Hz 160x120),
 and a paced 1.0x run with default cameras: the real-time factor it holds, and the latency
 from a JointCommand put (by a probe node in this process) to the first joint state that
 shows the arm moving (tick quantisation and rendering included).
-Prints tables and writes JSON to bench/results/sim_rtf.json.
+The bridge's overhead is given two ways: the best steps/s over the rounds against the peer's
+best (the least disturbed run of each: the machine is shared), and the median of the
+per-round ratios; the sim thread's CPU time per step says the same without the other
+processes' noise (process CPU adds Zenoh's I/O threads).
+Prints tables and writes JSON to bench/results/sim_rtf.json (``--only-bridge``: the bridge
+part alone, to bench/results/sim_rtf_bridge.json; the JSON keeps every round's figures).
 
     .venv/bin/python bench/sim_rtf.py [--scene assembly] [--seconds 0.5] [--repeats 21]
+    .venv/bin/python bench/sim_rtf.py --only-bridge [--bridge-seconds 3] [--bridge-repeats 5]
 """
 
 from __future__ import annotations
@@ -256,6 +266,18 @@ async def _paced_latency(scene: str, port: int, trials: int) -> dict[str, object
             "trials": trials, "unix_end": t_wall}
 
 
+# Bridge cases compared with a peer run just before them: (bridge case, peer case).
+BRIDGE_PAIRS = {
+    "idle": ("bridge idle, cameras off", "bare mj_step idle (nstep=10)"),
+    "moving": ("bridge moving, cameras off", "bare mj_step moving (nstep=10)"),
+    "moving_vs_simulator": ("bridge moving, cameras off", "Simulator moving, cameras off"),
+    "moving_vs_simulator_no_subscriber": ("bridge moving, cameras off, no subscriber",
+                                          "Simulator moving, cameras off (2)"),
+}
+# Held to TARGET_OVERHEAD (steps/s, best against best).
+BRIDGE_TARGETS = ("idle", "moving_vs_simulator", "moving_vs_simulator_no_subscriber")
+
+
 def bridge_bench(scene: str, seconds: float, repeats: int, trials: int) -> dict[str, object]:
     port = free_port()
     listener = subprocess.Popen([sys.executable, __file__, "--listen", str(port)],
@@ -279,18 +301,21 @@ def bridge_bench(scene: str, seconds: float, repeats: int, trials: int) -> dict[
 
         sim = Simulator(scene)  # for the Simulator-only peer of the moving bridge
 
+        def alone() -> dict[str, float]:
+            """The bridge with nobody else on the bus: a port no one listens on."""
+            return bridge_run(bridge_config(scene, seconds, True, False), free_port())
+
+        # In this order each round: every bridge case right after its peer.
         runs: dict[str, Callable[[], dict[str, float]]] = {
             "bare mj_step idle (nstep=10)": lambda: timed(lambda: bare_steps(model, n, 10, state0)),
             "bridge idle, cameras off": lambda: bridge_run(bridge_config(scene, seconds, False, False), port),
             "bare mj_step moving (nstep=10)": lambda: timed(lambda: bare_moving(model, controls, state0)),
             "Simulator moving, cameras off": lambda: timed(lambda: sim_moving(sim, n, False)),
             "bridge moving, cameras off": lambda: bridge_run(bridge_config(scene, seconds, True, False), port),
+            "Simulator moving, cameras off (2)": lambda: timed(lambda: sim_moving(sim, n, False)),
+            "bridge moving, cameras off, no subscriber": alone,
             "bridge moving, default cameras": lambda: bridge_run(bridge_config(scene, seconds, True, True), port),
         }
-        pairs = {"idle": ("bridge idle, cameras off", "bare mj_step idle (nstep=10)"),
-                 "moving": ("bridge moving, cameras off", "bare mj_step moving (nstep=10)"),
-                 "moving_vs_simulator": ("bridge moving, cameras off",
-                                         "Simulator moving, cameras off")}
         res: dict[str, list[dict[str, float]]] = {k: [] for k in runs}
         for _ in range(repeats):
             for name, run in runs.items():
@@ -312,43 +337,59 @@ def bridge_bench(scene: str, seconds: float, repeats: int, trials: int) -> dict[
                      "steps_per_s_best": float(np.max(steps / wall)),
                      "rtf": float(np.median(steps / wall)) * 1e-3,
                      "cpu_us_per_step": float(np.median(1e6 * cpu / steps)),
-                     "sim_thread_cpu_us_per_step": float(np.median(1e6 * thread / steps))})
+                     "sim_thread_cpu_us_per_step": float(np.median(1e6 * thread / steps)),
+                     "sim_thread_cpu_us_per_step_best": float(np.min(1e6 * thread / steps))})
+
+    def per_step(case: str, what: str) -> np.ndarray:
+        return np.array([r[what] / r["steps"] for r in res[case]])
 
     def ratio(a: str, b: str, what: str) -> float:
-        va = np.array([r[what] / r["steps"] for r in res[a]])
-        vb = np.array([r[what] / r["steps"] for r in res[b]])
-        return float(np.median(va / vb)) - 1.0
+        """Median over rounds of (a's cost per step / b's, same round) - 1."""
+        return float(np.median(per_step(a, what) / per_step(b, what))) - 1.0
+
+    def best_ratio(a: str, b: str, what: str) -> float:
+        """a's least cost per step over the rounds / b's least - 1 (best steps/s against best)."""
+        return float(per_step(a, what).min() / per_step(b, what).min()) - 1.0
 
     # Steps per second (wall) is the target's measure; CPU shows where the cost goes:
     # the sim thread's own, and the process's (Zenoh sends on its own threads, on the
     # other core, in parallel with the stepping).
-    overhead_wall = {k: ratio(a, b, "wall_s") for k, (a, b) in pairs.items()}
-    overhead_thread = {k: ratio(a, b, "thread_cpu_s") for k, (a, b) in pairs.items()}
-    overhead_cpu = {k: ratio(a, b, "cpu_s") for k, (a, b) in pairs.items()}
+    measures = {"wall": "wall_s", "sim_thread_cpu": "thread_cpu_s", "process_cpu": "cpu_s"}
+    overhead = {f"overhead_{m}": {k: ratio(a, b, w) for k, (a, b) in BRIDGE_PAIRS.items()}
+                for m, w in measures.items()}
+    overhead_best = {f"overhead_best_{m}": {k: best_ratio(a, b, w) for k, (a, b) in BRIDGE_PAIRS.items()}
+                     for m, w in measures.items()}
     cams = "bridge moving, default cameras"
     rtf_cams = float(np.median([r["steps"] / r["wall_s"] * 1e-3 for r in res[cams]]))
-    return {"rows": rows, "overhead_wall": overhead_wall, "overhead_sim_thread_cpu": overhead_thread,
-            "overhead_process_cpu": overhead_cpu,
+    return {"rows": rows, **overhead, **overhead_best,
             "rtf_default_cameras": rtf_cams, "paced": latency, "listener": heard,
-            "seconds": seconds, "repeats": repeats}
+            "seconds": seconds, "repeats": repeats, "runs": res}
 
 
 def print_bridge(b: dict) -> tuple[bool, bool]:
-    print(f"\nsim_bridge node vs bare mj_step - {b['seconds']:g} s simulated per case, "
-          f"median of {b['repeats']} interleaved rounds, publishing to a listener process")
-    print(f"{'case':<36}{'steps/s':>10}{'best':>9}{'RTF':>8}{'CPU us/step':>13}{'sim thread':>12}")
+    print(f"\nsim_bridge node vs bare mj_step and Simulator - {b['seconds']:g} s simulated per case, "
+          f"{b['repeats']} interleaved rounds, load {os.getloadavg()[0]:.2f}")
+    print(f"{'case':<44}{'steps/s':>9}{'best':>9}{'RTF':>7}{'CPU us/step':>13}{'sim thread':>12}"
+          f"{'best':>7}")
     for r in b["rows"]:
-        print(f"{r['case']:<36}{r['steps_per_s']:>10.0f}{r['steps_per_s_best']:>9.0f}"
-              f"{r['rtf']:>8.2f}{r['cpu_us_per_step']:>13.1f}{r['sim_thread_cpu_us_per_step']:>12.1f}")
-    ow, ot, oc = b["overhead_wall"], b["overhead_sim_thread_cpu"], b["overhead_process_cpu"]
-    ok_overhead = ow["idle"] <= TARGET_OVERHEAD and ow["moving_vs_simulator"] <= TARGET_OVERHEAD
-    print("bridge overhead, cameras off (median of per-round ratios; + = slower / more CPU):")
-    for k, label in (("idle", "idle vs bare mj_step"), ("moving", "moving vs bare mj_step"),
-                     ("moving_vs_simulator", "moving vs Simulator.step")):
-        print(f"  {label:<26} steps/s {100 * ow[k]:+6.1f}%   sim-thread CPU {100 * ot[k]:+6.1f}%   "
-              f"process CPU {100 * oc[k]:+6.1f}%")
-    print(f"  target: steps/s overhead <= {100 * TARGET_OVERHEAD:.0f}% idle and over the "
-          f"Simulator moving: {'PASS' if ok_overhead else 'FAIL'}")
+        print(f"{r['case']:<44}{r['steps_per_s']:>9.0f}{r['steps_per_s_best']:>9.0f}{r['rtf']:>7.2f}"
+              f"{r['cpu_us_per_step']:>13.1f}{r['sim_thread_cpu_us_per_step']:>12.1f}"
+              f"{r['sim_thread_cpu_us_per_step_best']:>7.1f}")
+    print("bridge overhead, cameras off (+ = slower / more CPU per step; best against best, "
+          "then the median of per-round ratios):")
+    labels = {"idle": "idle vs bare mj_step", "moving": "moving vs bare mj_step",
+              "moving_vs_simulator": "moving vs Simulator, subscriber",
+              "moving_vs_simulator_no_subscriber": "moving vs Simulator, no subscriber"}
+    for k, label in labels.items():
+        print(f"  {label:<36} steps/s {100 * b['overhead_best_wall'][k]:+6.1f}% "
+              f"(median {100 * b['overhead_wall'][k]:+6.1f}%)   sim-thread CPU "
+              f"{100 * b['overhead_best_sim_thread_cpu'][k]:+6.1f}% "
+              f"(median {100 * b['overhead_sim_thread_cpu'][k]:+6.1f}%)   process CPU "
+              f"{100 * b['overhead_best_process_cpu'][k]:+6.1f}%")
+    ok_overhead = all(b["overhead_best_wall"][k] <= TARGET_OVERHEAD for k in BRIDGE_TARGETS)
+    print(f"  target: steps/s overhead (best against best) <= {100 * TARGET_OVERHEAD:.0f}% idle and "
+          f"over the Simulator moving, with and without a subscriber: "
+          f"{'PASS' if ok_overhead else 'FAIL'}")
     ok_rtf = b["rtf_default_cameras"] >= TARGET_RTF_CAMERAS
     print(f"bridge real-time factor with default cameras, arms moving, as fast as possible: "
           f"{b['rtf_default_cameras']:.2f} (target >= {TARGET_RTF_CAMERAS:.1f}): "
@@ -376,13 +417,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--latency-trials", type=int, default=10)
     ap.add_argument("--only-bridge", action="store_true", help="skip the Simulator cases")
     ap.add_argument("--listen", type=int, help=argparse.SUPPRESS)  # the listener process
-    ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "sim_rtf.json"))
+    ap.add_argument("--out", help="JSON results (default bench/results/sim_rtf.json, with "
+                    "--only-bridge bench/results/sim_rtf_bridge.json)")
     args = ap.parse_args(argv)
     if args.listen:
         return listen(args.listen)
+    results = ROOT / "bench" / "results"
     if args.only_bridge:
         b = bridge_bench(args.scene, args.bridge_seconds, args.bridge_repeats, args.latency_trials)
         ok = print_bridge(b)
+        _write(Path(args.out or results / "sim_rtf_bridge.json"), {
+            "bench": "sim_rtf --only-bridge", "scene": args.scene, "bridge": _bridge_json(b),
+            "pass": {"bridge_overhead": ok[0], "bridge_rtf_default_cameras": ok[1]},
+            "machine": _machine(), "unix_time": time.time()})
         return 0 if all(ok) else 1
 
     sim = Simulator(args.scene)
@@ -460,19 +507,29 @@ def main(argv: list[str] | None = None) -> int:
         "targets": {"overhead_max": TARGET_OVERHEAD, "rtf_default_cameras_min": TARGET_RTF_CAMERAS},
         "pass": {"overhead": ok_overhead, "rtf_default_cameras": ok_rtf,
                  "bridge_overhead": ok_bridge_overhead, "bridge_rtf_default_cameras": ok_bridge_rtf},
-        "bridge": {**bridge, "camera_sizes": {"head": [CAM_W, CAM_H],
-                                              "wrist": [BRIDGE_WRIST_W, BRIDGE_WRIST_H]},
-                   "targets": {"overhead_max_idle_cpu": TARGET_OVERHEAD,
-                               "rtf_default_cameras_min": TARGET_RTF_CAMERAS}},
-        "machine": {"python": platform.python_version(), "mujoco": mujoco.__version__,
-                    "cpus": os.cpu_count(), "loadavg": os.getloadavg()},
+        "bridge": _bridge_json(bridge),
+        "machine": _machine(),
         "unix_time": time.time(),
     }
-    out = Path(args.out)
+    _write(Path(args.out or results / "sim_rtf.json"), result)
+    return 0 if ok_overhead and ok_rtf and ok_bridge_overhead and ok_bridge_rtf else 1
+
+
+def _bridge_json(b: dict) -> dict:
+    return {**b, "camera_sizes": {"head": [CAM_W, CAM_H], "wrist": [BRIDGE_WRIST_W, BRIDGE_WRIST_H]},
+            "targets": {"overhead_max_steps_per_s_best": TARGET_OVERHEAD, "held_to": list(BRIDGE_TARGETS),
+                        "rtf_default_cameras_min": TARGET_RTF_CAMERAS}}
+
+
+def _machine() -> dict:
+    return {"python": platform.python_version(), "mujoco": mujoco.__version__,
+            "cpus": os.cpu_count(), "loadavg": os.getloadavg()}
+
+
+def _write(out: Path, result: dict) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))
     print(f"wrote {out}")
-    return 0 if ok_overhead and ok_rtf and ok_bridge_overhead and ok_bridge_rtf else 1
 
 
 if __name__ == "__main__":

@@ -11,11 +11,19 @@ it steps or renders, so a 20 ms head-camera render delays the loop by that much;
 default rates the loop stays responsive because the thread sleeps most of the time.
 
 Cost. Everything the thread does between physics ticks slows the physics, so the 100 Hz
-streams (joint states, two endpoints, clock) are not built as validated ``msgspec`` structs
-(construction-time validation alone cost ~130 us per 10 ms tick, a quarter of the physics):
-they are encoded from plain dicts with the messages' field names (:class:`_RawOut`; a
-byte template rewritten in place measured slower). Receivers validate on decode as always;
-``tests/integration/test_sim_bridge_node.py`` decodes every stream.
+streams (joint states, two endpoints, clock) and the truth are not built as validated
+``msgspec`` structs (construction-time validation alone cost ~130 us per 10 ms tick, a
+quarter of the physics): they are encoded from plain dicts with the messages' field names
+(:class:`_RawOut`: one reused header dict, counts folded into the health counters when they
+are read rather than a lock per message; a byte template rewritten in place measured
+slower). Receivers validate on decode as always; ``tests/integration/test_sim_bridge_node.py``
+decodes every stream. What is left per tick, measured on the sim thread (cameras off): the
+endpoint maths (~8 us for both arms), the joint state (~2.5 us), the scripted motion when
+asked for (~4 us), and the Zenoh puts: ~1 us each with nobody subscribed, but with a
+subscriber the first put of a tick wakes Zenoh's I/O thread, ~25-30 us (median, on a 2-vCPU
+VM) before the others find it awake (~2 us). Neither putting the tick's messages in one
+burst nor a sender thread of our own (the wake-up just moves to its queue, plus GIL
+hand-overs) measured better, so the thread publishes itself.
 """
 
 from __future__ import annotations
@@ -43,9 +51,7 @@ from protocol.messages import (
     GripperCommand,
     Header,
     JointCommand,
-    ObjectPose,
     PuppetState,
-    SimTruth,
 )
 from services.runtime import BusConfig, Counters, Node, NodeConfig
 from sim_bridge.robot import PAD_GAP_OPEN, MujocoRobot, RobotInterface
@@ -90,7 +96,7 @@ class SimBridgeConfig(NodeConfig):
     layout: str = "default"  # where the blocks may be placed: default, or eval (lfd eval's wider ranges)
     sensor_noise: bool = False  # add camera, depth, wrist F/T and joint-angle noise (sim.SensorNoise)
     controller_lead_s: float = 0.05  # faster than real time: sim s the physics may run ahead of the newest streamed joint command's stamp (0 = never wait)
-    controller_wait_s: float = 0.2  # wall s to wait for that command before running on (the controller paused)
+    controller_wait_s: float = 0.5  # wall s to wait for that command before running on (the controller paused); below the executor's 1 s joint-state timeout
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -189,37 +195,58 @@ def puppet_points(msg: PuppetState) -> dict[str, np.ndarray]:
 # --------------------------------------------------------------------------- plumbing
 
 class _Counters(Counters):
-    """Counters that also tell the node about every undecodable payload (to refuse commands)."""
+    """Counters that also tell the node about every undecodable payload (to refuse commands),
+    and that add the sim thread's :class:`_RawOut` counts when read (so the 100 Hz streams
+    take no lock per message)."""
 
     def __init__(self, on_bad: Any) -> None:
         super().__init__()
         self._on_bad = on_bad
+        self._raw: list[_RawOut] = []
+        self._folded: dict[str, int] = {}
 
     def bad_payload(self, key: str, reason: str) -> None:
         super().bad_payload(key, reason)
         self._on_bad(key, reason)
 
+    def track(self, out: _RawOut) -> None:
+        """Count what ``out`` sends (its ``sent`` is only written by the sim thread)."""
+        self._raw.append(out)
+
+    def snapshot(self) -> tuple[dict[str, int], dict[str, int], dict[str, int], str]:
+        with self._lock:
+            for out in self._raw:
+                sent = out.sent  # one read: the sim thread may be incrementing it
+                new = sent - self._folded.get(out.key, 0)
+                if new:
+                    self.msgs_out[out.key] = self.msgs_out.get(out.key, 0) + new
+                    self._folded[out.key] = sent
+        return super().snapshot()
+
+
+_encode = msgspec.msgpack.Encoder().encode  # thread-safe (msgspec >= 0.16); sim thread only
+
 
 class _RawOut:
-    """A publisher for the 100 Hz streams (see the module doc): encodes a dict with the
-    message's field names, fills the header like ``Publisher.put`` and counts what it sends."""
+    """A publisher for the sim thread's streams (see the module doc): encodes a dict with the
+    message's field names and fills the header like ``Publisher.put``. Counts in ``sent``
+    (read by :meth:`_Counters.snapshot`)."""
 
-    _encode = msgspec.msgpack.Encoder().encode  # thread-safe (msgspec >= 0.16)
-
-    def __init__(self, node: Node, key: str, frame_id: str = "") -> None:
+    def __init__(self, node: SimBridgeNode, key: str, frame_id: str = "") -> None:
         self.key = key
-        self._counters = node.counters
-        self._source = node.name
-        self._frame_id = frame_id
-        self._seq = 0
+        self.sent = 0
+        # One header dict, restamped per message: it is encoded before the next one.
+        self._header = {"stamp_ns": 0, "frame_id": frame_id, "seq": 0, "source": node.name}
         self._pub = node.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
+        node.counters.track(self)
 
     def put(self, body: dict[str, Any], stamp_ns: int) -> None:
-        self._seq += 1
-        body["header"] = {"stamp_ns": stamp_ns, "frame_id": self._frame_id, "seq": self._seq,
-                          "source": self._source}
-        self._pub.put(self._encode(body))
-        self._counters.outgoing(self.key)
+        h = self._header
+        h["stamp_ns"] = stamp_ns
+        h["seq"] = seq = self.sent + 1
+        body["header"] = h
+        self._pub.put(_encode(body))
+        self.sent = seq
 
     def undeclare(self) -> None:
         with contextlib.suppress(Exception):
@@ -291,6 +318,26 @@ class _RateMeter:
         return True
 
 
+class _ScriptedMotion:
+    """``sim_tools.scripted_targets`` for both arms in one go, bit for bit (the sine is
+    shared, the left arm's sign flips are folded into its amplitudes, np.clip is spelled
+    minimum/maximum): about 2.5 us a tick instead of 8."""
+
+    def __init__(self) -> None:
+        # sim_tools imports OpenCV: only when a scripted motion is asked for.
+        from sim_bridge.sim_tools import _AMPLITUDE, _NEUTRAL, _PERIOD
+
+        self._neutral, self._period = _NEUTRAL, _PERIOD
+        # Multiplying by +-1 is exact, so folding the signs in first changes no bit.
+        self._amp = np.array([_AMPLITUDE * np.array([s, 1, s, 1, s, 1, s])
+                              for s in (1.0 if arm == "right" else -1.0 for arm in baxter.ARMS)])
+
+    def targets(self, t: float) -> np.ndarray:
+        """Goals (2, 7) at time ``t``, rows in ``baxter.ARMS`` order."""
+        q = self._neutral + self._amp * np.sin(2.0 * math.pi * t / self._period)
+        return np.minimum(np.maximum(q, baxter.LOWER), baxter.UPPER)
+
+
 # --------------------------------------------------------------------------- the node
 
 class SimBridgeNode(Node):
@@ -343,7 +390,7 @@ class SimBridgeNode(Node):
             self._cam_out[cam, "rgb"] = self.publisher(k.camera(cam, "rgb"))
         if c.head_rate_hz and c.head_depth:
             self._cam_out[HEAD_CAMERA, "depth"] = self.publisher(k.camera(HEAD_CAMERA, "depth"))
-        self._truth_out = self.publisher(k.truth) if c.publish_truth and c.truth_rate_hz else None
+        self._truth_out: _RawOut | None = None  # declared with the other sim-thread streams
         self._thread = threading.Thread(target=self._sim_thread, name=f"{self.name}-sim", daemon=True)
         self._thread.start()
         await asyncio.to_thread(self._ready.wait, 60.0)
@@ -351,13 +398,16 @@ class SimBridgeNode(Node):
             raise RuntimeError(f"simulator failed to start: {self._error!r}") from self._error
 
     def _declare_streams(self, joint_names: tuple[str, ...]) -> None:
-        """The 100 Hz outputs (called once the robot has told its joint names)."""
-        k = self.keys
+        """The 100 Hz outputs and the truth (called once the robot has told its joint names)."""
+        k, c = self.keys, self.config
         self._names = msgspec.Raw(msgspec.msgpack.encode(list(joint_names)))  # encoded once
         self._js_out = _RawOut(self, k.joint_states)
         self._ep_out = {arm: _RawOut(self, k.endpoint(arm), "base") for arm in baxter.ARMS}
         self._clock_out = _RawOut(self, k.clock)
         self._raw += [self._js_out, self._clock_out, *self._ep_out.values()]
+        if c.publish_truth and c.truth_rate_hz:
+            self._truth_out = _RawOut(self, k.truth, "base")
+            self._raw.append(self._truth_out)
 
     async def main(self) -> int:
         await self._done.wait()
@@ -480,10 +530,9 @@ class SimBridgeNode(Node):
         self._stream_gap = {arm: math.inf for arm in baxter.ARMS}  # between its last two stamps
         self._rtf = 0.0
         streams = self._streams(robot)
-        if c.motion == "scripted":
-            from sim_bridge.sim_tools import scripted_targets  # imports OpenCV: only when asked
-
-            self._script = scripted_targets
+        scripted = c.motion == "scripted"
+        if scripted:
+            self._script = _ScriptedMotion()
         end = int(round(c.duration_s / STEP_S)) if c.duration_s else None
         t0_ns = robot.time_ns()
         pacer = _Pacer(None if c.fast else c.speed)
@@ -498,7 +547,7 @@ class SimBridgeNode(Node):
         step = 0
         while not self._halt.is_set() and (end is None or step < end):
             self._apply_commands(robot)
-            if c.motion == "scripted":
+            if scripted:
                 self._scripted(robot, step * STEP_S)
             pacer.wait_until(step + TICK_STEPS)
             if lockstep:
@@ -603,9 +652,10 @@ class SimBridgeNode(Node):
                                                        self.keys.cmd_joints(arm))
 
     def _scripted(self, robot: MujocoRobot, t: float) -> None:
-        for arm in baxter.ARMS:
+        goals = self._script.targets(t)
+        for i, arm in enumerate(baxter.ARMS):
             if arm not in self._commanded:
-                robot.send_joint_targets(arm, self._script(arm, t))
+                robot.send_joint_targets(arm, goals[i])
 
     # ------------------------------------------------------------------ video (sim thread)
     def _video_frame(self, robot: MujocoRobot, t_ns: int) -> None:
@@ -637,9 +687,9 @@ class SimBridgeNode(Node):
 
     def _publish_truth(self, robot: MujocoRobot, t_ns: int) -> None:
         assert self._truth_out is not None
-        objects = [ObjectPose(name=n, position=p, orientation=q)
-                   for n, (p, q) in robot.truth().items()]
-        self._truth_out.put(SimTruth(header=Header(stamp_ns=t_ns, frame_id="base"), objects=objects))
+        # SimTruth's fields, as ObjectPose dicts (structs here cost ~5 us a message).
+        self._truth_out.put({"objects": [{"name": n, "position": p, "orientation": q}
+                                         for n, (p, q) in robot.truth().items()]}, t_ns)
 
     def _publish_head(self, robot: MujocoRobot, t_ns: int) -> None:
         c = self.config

@@ -209,7 +209,12 @@ class MujocoRobot(RobotInterface):
         self._names = sim.joint_names
         self._qidx = np.array([m.jnt_qposadr[m.joint(n).id] for n in self._names])
         self._didx = np.array([m.jnt_dofadr[m.joint(n).id] for n in self._names])
+        # Views of MjData's arrays, taken once: each attribute read builds a new array object
+        # (~70 ns). The Simulator keeps its MjData for life (reset() works in place).
+        self._qpos, self._qvel = d.qpos, d.qvel
         self._qfrc_act, self._qfrc_grav = d.qfrc_actuator, d.qfrc_gravcomp
+        self._sensordata, self._site_xmat, self._site_xpos = d.sensordata, d.site_xmat, d.site_xpos
+        self._subtree_com = d.subtree_com
         self._tare_from_sim()
 
     def _tare_from_sim(self) -> None:
@@ -246,10 +251,11 @@ class MujocoRobot(RobotInterface):
     # ------------------------------------------------------------------ state
     def read_joints(self) -> JointReading:
         # Simulator.joint_state's formula (effort = servo + gravity compensation torque).
-        d = self._s().data
+        self._s()
         i = self._didx
-        return JointReading(self._names, d.qpos[self._qidx], d.qvel[i],
-                            self._qfrc_act[i] + self._qfrc_grav[i])
+        # Add over all dofs, then gather: one fancy index instead of two.
+        return JointReading(self._names, self._qpos[self._qidx], self._qvel[i],
+                            (self._qfrc_act + self._qfrc_grav)[i])
 
     def read_endpoints(self) -> dict[str, EndpointReading]:
         """Both arms, in plain floats: on 3-vectors a numpy call costs more than the maths
@@ -257,10 +263,11 @@ class MujocoRobot(RobotInterface):
         F = -F_s - R^T m g, T = -T_s - R^T (c x m g), minus the tare, with R the F/T site's
         rotation and c the gripper subtree's centre of mass about the site; base-frame values
         are R0^T R times those (R0: the torso in the world)."""
-        d = self._s().data
-        # One tolist per array (a numpy call costs ~1 us, a list index ~30 ns).
-        sd, xmat, xpos = d.sensordata.tolist(), d.site_xmat.tolist(), d.site_xpos.tolist()
-        com, qpos = d.subtree_com.tolist(), d.qpos.tolist()
+        self._s()
+        # One tolist per small array (a numpy call costs ~1 us, a list index ~30 ns); of
+        # subtree_com (every body) only the two hands' rows: a float object costs ~20 ns.
+        sd, xmat = self._sensordata.tolist(), self._site_xmat.tolist()
+        xpos, qpos, com = self._site_xpos.tolist(), self._qpos.tolist(), self._subtree_com
         r0t, r0_identity = self._r0t, self._r0_identity
         p0x, p0y, p0z = self._p0
         out = {}
@@ -269,7 +276,7 @@ class MujocoRobot(RobotInterface):
             fsx, fsy, fsz = sd[fa:fa + 3]
             tsx, tsy, tsz = sd[ta:ta + 3]
             r = xmat[sid]
-            cx, cy, cz = com[bid]
+            cx, cy, cz = com[bid].tolist()
             px, py, pz = xpos[sid]
             lx, ly, lz = cx - px, cy - py, cz - pz
             mx, my, mz = ly * wz - lz * wy, lz * wx - lx * wz, lx * wy - ly * wx  # lever x weight

@@ -23,7 +23,7 @@ from protocol.messages import (  # noqa: E402
 )
 from services.runtime import Node  # noqa: E402
 from sim_bridge import cameras  # noqa: E402
-from sim_bridge.node import SimBridgeConfig, SimBridgeNode  # noqa: E402
+from sim_bridge.node import SimBridgeConfig, SimBridgeNode, _ScriptedMotion  # noqa: E402
 from sim_bridge.robot import MujocoRobot  # noqa: E402
 from sim_bridge.sim_tools import scripted_targets  # noqa: E402
 from tests.helpers import running  # noqa: E402
@@ -188,6 +188,11 @@ async def test_bridge_moves_publishes_refuses_and_holds(bus) -> None:
         await asyncio.sleep(1.1)  # the next health report
         _, health = await asyncio.wait_for(probe.health_in.get(), 3)
         assert health.decode_errors.get(probe.keys.cmd_joints("right")) == 1
+        # The sim thread's streams are counted too (folded in when health is built).
+        k = probe.keys
+        for key, least in ((k.joint_states, 100), (k.endpoint("right"), 100), (k.clock, 100),
+                           (k.truth, 10), (k.camera("head_camera", "rgb"), 10)):
+            assert health.msgs_out.get(key, 0) > least, (key, health.msgs_out)
 
         # Watchdog: one far goal and then silence; 0.5 s later the moving arm holds.
         q0, _ = await probe.right_q()
@@ -226,6 +231,8 @@ async def test_teach_scene_puppet_and_truth_fast(bus) -> None:
             if np.allclose(poses["teacher_block"].position, block, atol=1e-9):
                 break
         np.testing.assert_allclose(poses["teacher_block"].position, block, atol=1e-9)
+        h = truth.header
+        assert (h.frame_id, h.source) == ("base", "sim_bridge") and h.seq > 0 and h.stamp_ns > 0
         np.testing.assert_allclose(poses["puppet_hand_right"].position, hand, atol=1e-9)
         np.testing.assert_allclose(poses["puppet_head"].position, [1.3, 0.0, 0.5], atol=1e-9)
         # As fast as possible: sim time runs well ahead of the wall clock.
@@ -233,6 +240,16 @@ async def test_teach_scene_puppet_and_truth_fast(bus) -> None:
         _, js = await asyncio.wait_for(probe.js.get(), 2)
         assert js.header.stamp_ns * 1e-9 > 1.5
     assert bridge.stats["rtf"] > 2.0
+
+
+def test_scripted_motion_matches_sim_tools() -> None:
+    """The bridge's both-arms scripted motion is sim_tools.scripted_targets, bit for bit."""
+    motion = _ScriptedMotion()
+    times = np.concatenate([np.arange(0.0, 30.0, 0.01), np.random.default_rng(1).uniform(0, 1e4, 2000)])
+    for t in times:
+        goals = motion.targets(float(t))
+        for i, arm in enumerate(baxter.ARMS):
+            np.testing.assert_array_equal(goals[i], scripted_targets(arm, float(t)))
 
 
 def test_mujoco_robot_agrees_with_simulator() -> None:
