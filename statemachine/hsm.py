@@ -182,6 +182,7 @@ DEFAULT_TIMEOUTS_S: dict[str, float] = {
     "reproduce": 30.0,
     "reproduce/pick/locate": 10.0,
     "reproduce/pick/grasp": 10.0,
+    "reproduce/insert/descend": 90.0,  # up to four guarded presses of 15 s, with the moves between
     "reproduce/insert/seated": 5.0,
     "reproduce/release": 5.0,
 }
