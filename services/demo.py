@@ -424,13 +424,18 @@ class Demo:
             self.summary["metrics_error"] = repr(err)
 
 
+def run_port(requested: int) -> int:
+    """The bus port of a self-contained run: the one asked for, else 7447 unless something
+    else holds it (then a free one, so this run keeps to itself)."""
+    if requested:
+        return requested
+    return free_port() if anchor_is_up(DEFAULT_PORT) else DEFAULT_PORT
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     exit_on_sigterm()  # a killed run still stops the nodes it started
-    port = args.port or DEFAULT_PORT
-    if not args.port and anchor_is_up(port):
-        port = free_port()  # something else holds 7447: keep this run to itself
     opt = DemoOptions(out=Path(args.out), demos=args.demos, seed=args.seed, fast=args.fast,
-                      port=port, timeout_s=args.timeout, video=not args.no_video)
+                      port=run_port(args.port), timeout_s=args.timeout, video=not args.no_video)
     return Demo(opt).run()
 
 

@@ -18,8 +18,8 @@ import sys
 import time
 from pathlib import Path
 
-from services.demo import Demo, DemoOptions, Watcher
-from services.runtime import DEFAULT_PORT, anchor_is_up, free_port, open_session
+from services.demo import Demo, DemoOptions, Watcher, run_port
+from services.runtime import open_session
 from services.supervisor import exit_on_sigterm, stop_all
 
 
@@ -127,11 +127,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.trials < 1:
         print("lfd eval: --trials must be at least 1", file=sys.stderr)
         return 2
-    port = args.port or DEFAULT_PORT
-    if not args.port and anchor_is_up(port):
-        port = free_port()
     opt = DemoOptions(out=Path(args.out), demos=args.demos, seed=args.seed, fast=not args.real_time,
-                      port=port, timeout_s=args.timeout, video=args.video)
+                      port=run_port(args.port), timeout_s=args.timeout, video=args.video)
     return Eval(opt, args.trials, Path(args.model) if args.model else None).run()
 
 
