@@ -28,6 +28,12 @@ bench: $(VENV)/.installed
 	-$(BIN)/python bench/smoother_cost.py
 	-$(BIN)/python bench/sim_rtf.py
 	-$(BIN)/python bench/ik_speed.py
+	-$(BIN)/python bench/teach_latency.py
+
+# The long soak (tests/reliability/test_soak.py): 20 min of teach/learn cycles under `lfd up`;
+# memory growth per node and command delivery. `make soak LFD_SOAK_S=300` for a shorter one.
+soak: $(VENV)/.installed
+	LFD_SOAK_S=$(or $(LFD_SOAK_S),1200) $(BIN)/pytest -q -s tests/reliability/test_soak.py
 
 clean:
 	rm -rf $(VENV) lfd-demo-out bench/results
