@@ -25,8 +25,10 @@ class Header(msgspec.Struct, kw_only=True):
     source: str = ""
 
 
-class Message(msgspec.Struct, kw_only=True):
-    """Base of every wire message."""
+class Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    """Base of every wire message. Unknown fields are refused: otherwise a message of
+    another type whose fields happen to fit (a MappedJoints put on cmd/{arm}/joints) would
+    decode as a valid message of this one."""
 
     SCHEMA_VERSION: ClassVar[int] = 1
     header: Header = msgspec.field(default_factory=Header)

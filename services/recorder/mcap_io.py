@@ -29,6 +29,9 @@ FLUSH_PERIOD_S = 1.0  # close a chunk at least this often: a SIGKILL loses at mo
 PROFILE = "lfd"
 
 
+FOXGLOVE_IMAGE_EXTRAS = ("timestamp", "frame_id")  # RawImage fields CameraFrame lacks
+
+
 def _foxglove_image_schema() -> dict:
     schema = codec.json_schema(CameraFrame)
     definition = schema["$defs"]["CameraFrame"]
@@ -81,7 +84,7 @@ class McapRecorder:
         if isinstance(msg, CameraFrame):
             stamp = msg.header.stamp_ns
             obj["timestamp"] = {"sec": stamp // 1_000_000_000, "nsec": stamp % 1_000_000_000}
-            obj["frame_id"] = msg.camera
+            obj["frame_id"] = msg.camera  # (FOXGLOVE_IMAGE_EXTRAS)
         data = json.dumps(obj, separators=(",", ":")).encode()
         log_time = log_time_ns if log_time_ns is not None else time.time_ns()
         with self._lock:
@@ -141,7 +144,14 @@ def read_recording(path: str | Path, *, keys: set[str] | None = None) -> Iterato
             type_name = channel.metadata.get("lfd_type", "")
             try:
                 cls = codec.message_type(type_name)
-                msg = codec.from_json(record.data, cls, channel.topic)
+                data = record.data
+                if schema is not None and schema.name == "foxglove.RawImage":
+                    # Drop the two fields added for Foxglove (messages refuse unknown ones).
+                    obj = json.loads(data)
+                    for extra in FOXGLOVE_IMAGE_EXTRAS:
+                        obj.pop(extra, None)
+                    data = json.dumps(obj).encode()
+                msg = codec.from_json(data, cls, channel.topic)
             except (ValueError, codec.DecodeError) as err:
                 log.warning("skipping a message on %s: %s", channel.topic, err)
                 continue

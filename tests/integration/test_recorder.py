@@ -57,7 +57,7 @@ def _messages() -> list[tuple[str, object]]:
 
 async def test_record_then_replay_gives_equal_messages(bus, tmp_path) -> None:
     path = tmp_path / "s.mcap"
-    recorder = RecorderNode(RecorderConfig(output=str(path)), bus)
+    recorder = RecorderNode(RecorderConfig(output=str(path), camera_rate_hz=0), bus)  # every frame
     source = Source(bus=bus)
     outgoing = _messages()
     async with running(recorder, source):
