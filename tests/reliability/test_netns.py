@@ -257,7 +257,9 @@ def test_three_hosts_robot_link_cut(site: Site) -> None:
     assert site.robot.wait(lambda e: e.get("ev") == "js", 20, restored) is not None
     time.sleep(1.0)
     site.poll()
-    d = time_to_still(site.robot.of("js"), cut, STILL)
+    # Still for half a second from then on: the joint states of the cut come from the bridge's
+    # send queue once the link is back, and how much of it survives the cut varies (~0.9 s).
+    d = time_to_still(site.robot.of("js"), cut, STILL, hold_for=0.5)
     site.say(f"deadman reaction (robot's sim clock): arm at {d['speed_at']:.2f} rad/s at "
              f"the cut, below {STILL} rad/s after {1e3 * d['reaction_s']:.0f} ms "
              f"({d['n']:.0f} joint states, largest stamp gap {1e3 * d['max_gap_s']:.0f} ms)")
