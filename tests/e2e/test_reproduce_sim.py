@@ -142,8 +142,10 @@ async def test_reproduction_seats_a_on_b_under_the_force_guard(bus, seed: int) -
         wall_start = time.monotonic()
         for i, action in enumerate(STEPS):
             t0 = time.monotonic()
-            seq.goals.put(ExecutorGoal(goal_id=f"{seed}-{i}", action=action, timeout_s=30.0))
-            _, res = await asyncio.wait_for(seq.results.get(), 60.0)
+            # The sequencer's limits: 90 s for the press (with up to four search presses).
+            limit = 90.0 if action == "insert" else 30.0
+            seq.goals.put(ExecutorGoal(goal_id=f"{seed}-{i}", action=action, timeout_s=limit))
+            _, res = await asyncio.wait_for(seq.results.get(), 3 * limit)
             assert res.goal_id == f"{seed}-{i}"
             results[action] = (res, time.monotonic() - t0)
             if action == "insert":
