@@ -89,7 +89,6 @@ class ActionSettings:
     insert_step: float = 0.0002  # m: largest press step per update (after a stalled one)
     insert_relax_s: float = 0.6  # s to ease off to the measured height once the press stops
     insert_command_period_s: float = 0.02  # s between press goals (the reaction time of the guard)
-    insert_stud_top_speed: float = 0.001  # m/s within insert_slow_zone / 2 of B's stud tops (a misaligned A lands there, hard)
     insert_slow_zone: float = 0.002  # m either side of the expected seated height: slow
     insert_contact_n: float = 3.0  # N: a force this large also means touching (slow steps)
     insert_min_speed_fraction: float = 0.2  # slow speed x this at the threshold (linear from contact)
@@ -124,7 +123,7 @@ class ActionSettings:
             "align_max_correction", "align_tolerance", "insert_force_n", "insert_abort_n",
             "collision_force_n",
             "insert_speed", "insert_slow_speed", "insert_step", "insert_relax_s",
-            "insert_command_period_s", "insert_min_speed_fraction", "insert_stud_top_speed",
+            "insert_command_period_s", "insert_min_speed_fraction",
             "insert_slow_zone", "insert_contact_n", "insert_max_lead", "insert_max_travel",
             "insert_timeout_s", "seat_tolerance", "insert_search_step", "insert_search_lift",
             "retreat_height", "detection_max_age_s", "detection_z_tolerance", "align_wait_s",
@@ -908,9 +907,6 @@ class Actions:
             near = seated_tcp_z is not None and \
                 -s.insert_slow_zone < z - seated_tcp_z < s.stud_height + s.insert_slow_zone
             speed = s.insert_slow_speed if touched or near else s.insert_speed
-            if seated_tcp_z is not None and \
-                    abs(z - seated_tcp_z - s.stud_height) < s.insert_slow_zone / 2:
-                speed = min(speed, s.insert_stud_top_speed)
             if touched:
                 # Slower the closer the force is to the threshold, so that the last step
                 # before "seated" adds little: the overshoot is the force rate times the

@@ -285,10 +285,10 @@ async def test_losing_the_block_during_lift_is_a_grasp_failure() -> None:
 
 
 async def test_press_above_the_abort_limit_is_a_force_limit() -> None:
-    # A stiff contact and a coarse step (no slowing down near the stud tops or with the
-    # force): one step goes from below 14 N to above 25 N.
+    # A stiff contact and a coarse step (no slowing down with the force): one step goes
+    # from below 14 N to above 25 N.
     s = settings(insert_speed=0.1, insert_slow_speed=0.1, insert_step=0.001,
-                 insert_max_lead=0.002, insert_stud_top_speed=0.1, insert_min_speed_fraction=1.0)
+                 insert_max_lead=0.002, insert_min_speed_fraction=1.0)
     world = FakeWorld(s, stiffness=200_000.0)
     actions = Actions(world, s)
     results = await run_sequence(world, actions, PICK_AND_PLACE[:8])
