@@ -4,7 +4,7 @@ Teaches once (or reuses the model in a learner data directory, ``--model DIR``),
 ``--trials`` reproductions on the assembly table, each with its own seed: block A and
 block B placed at random around their nominal places (A within +/-25 cm, B within +/-10
 cm, both yaws within +/-15 degrees, inside the table area the head camera sees and the
-right arm reaches) and sensor noise on. Each trial restarts only the simulator; the
+right arm reaches) and camera RGB and depth noise on. Each trial restarts only the simulator; the
 executor, perception, learner and sequencer keep running, as they would on a real cell.
 Writes ``results.json`` and prints a table with the success rate.
 """

@@ -174,7 +174,7 @@ class MujocoRobot(RobotInterface):
         self.scene = scene
         self.seed = seed
         self.layout = layout  # sim_bridge.sim.LAYOUTS: where reset() may put the blocks
-        self.sensor_noise = sensor_noise  # cameras (and F/T, joints) read with noise
+        self.sensor_noise = sensor_noise  # camera frames read with noise (read_joints/read_endpoints: not yet)
         self.sim: Simulator | None = None
 
     # ------------------------------------------------------------------ lifecycle
