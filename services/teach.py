@@ -68,6 +68,7 @@ class TeachOperator(Node):
         self.ends = 0
         self._starts: dict[str, int] = {}
         self.teaching = asyncio.Event()  # the sequencer reported a teach state
+        self.armed = asyncio.Event()  # ... and perception sees the block (teach/armed)
         self._done = asyncio.Event()
 
     async def setup(self) -> None:
@@ -78,6 +79,8 @@ class TeachOperator(Node):
     def on_status(self, key: str, msg: TaskStatus) -> None:
         if msg.state.startswith("teach"):
             self.teaching.set()
+        if msg.state == "teach/armed":
+            self.armed.set()
 
     def on_segment(self, key: str, ev: SegmentEvent) -> None:
         self.segments.append(ev)
@@ -221,11 +224,12 @@ async def run_session(opt: TeachOptions, bus: BusConfig,
                      "operator"]:
             tasks[name] = asyncio.create_task(nodes[name].run(install_signals=False))
             await _wait_running(nodes[name], tasks[name])
-        # The teacher starts once the executor follows (the sequencer is teaching).
-        teaching = asyncio.create_task(operator.teaching.wait())
-        await asyncio.wait({teaching, tasks["operator"]}, return_when=asyncio.FIRST_COMPLETED)
-        teaching.cancel()
-        if operator.teaching.is_set():
+        # The teacher starts once the sequencer is teaching and perception sees the block
+        # (teach/armed): a grasp made before detections flow would be segmented late.
+        armed = asyncio.create_task(operator.armed.wait())
+        await asyncio.wait({armed, tasks["operator"]}, return_when=asyncio.FIRST_COMPLETED)
+        armed.cancel()
+        if operator.armed.is_set():
             tasks["teacher"] = asyncio.create_task(nodes["teacher"].run(install_signals=False))
             await _wait_running(nodes["teacher"], tasks["teacher"])
         done, _ = await asyncio.wait(set(tasks.values()), return_when=asyncio.FIRST_COMPLETED)
