@@ -547,9 +547,12 @@ class Node:
         self.session = await asyncio.to_thread(open_session, self.bus)
         code = 0
         try:
-            self._declared.append(self.session.liveliness().declare_token(self.keys.alive(self.name)))
             health_pub = self.publisher(self.keys.health(self.name))
             await self.setup()
+            # The token says "ready": declared after the node's subscribers, so a peer that
+            # reacts to it (the sequencer re-sending a goal) finds them (Zenoh delivers one
+            # session's declarations in order).
+            self._declared.append(self.session.liveliness().declare_token(self.keys.alive(self.name)))
             self._state = "running"
             self.spawn(self._health_loop(health_pub), name="health")
             main = asyncio.ensure_future(self.main())

@@ -51,6 +51,7 @@ Times are teacher seconds from the start of the run; the node adds the clock's o
 from __future__ import annotations
 
 import math
+import threading
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Literal
@@ -602,6 +603,8 @@ class Teacher:
 
         self.noise = _KinectNoise(cfg, np.random.default_rng([cfg.seed, 1]))
         self.plans: list[DemoPlan] = []
+        # The node plans the next demonstration in a worker thread while this one plays.
+        self._plan_lock = threading.Lock()
         self.starts: list[float] = []
         self.truth: list[DemoTruth] = []
         self._frame = 0
@@ -753,10 +756,12 @@ class Teacher:
         return [hold, move]
 
     def plan(self, index: int) -> DemoPlan:
-        """Plan demonstration ``index`` (deterministic in the seed and the index)."""
-        while len(self.plans) <= index:
-            self.plans.append(self._plan(len(self.plans)))
-        return self.plans[index]
+        """Plan demonstration ``index`` (deterministic in the seed and the index); safe to
+        call from a worker thread while the frames are stepped."""
+        with self._plan_lock:
+            while len(self.plans) <= index:
+                self.plans.append(self._plan(len(self.plans)))
+            return self.plans[index]
 
     def _plan(self, index: int) -> DemoPlan:
         cfg = self.config

@@ -134,8 +134,14 @@ class TeacherNode(Node):
 
     # ------------------------------------------------------------------ the loop
     async def main(self) -> None:
-        # Planning costs about a second per demonstration: off the event loop.
-        await asyncio.to_thread(self.teacher.plan_all)
+        # Planning costs about a second per demonstration: off the event loop, and lazily
+        # (the first one now, each next one while the one before plays), so that a restarted
+        # or a long-looping teacher starts at once.
+        demos = self.teacher.demos
+        if demos:
+            await asyncio.to_thread(self.teacher.plan, 0)
+        started = -1  # the last demonstration that has begun
+        ahead: asyncio.Future | None = None
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(self._clock_event.wait(), self.config.clock_wait_s)
         self.sim_clock = self._clock_ns is not None
@@ -148,6 +154,12 @@ class TeacherNode(Node):
             frame = self.teacher.step()
             self._publish(frame)
             self._report()
+            started = max(started, frame.demo)
+            if ahead is not None and ahead.done():
+                ahead.result()  # a planning error surfaces here, not as a lost exception
+            planned = len(self.teacher.plans)
+            if planned < demos and planned <= started + 1 and (ahead is None or ahead.done()):
+                ahead = asyncio.ensure_future(asyncio.to_thread(self.teacher.plan, planned))
 
     async def _wait_until(self, stamp_ns: int) -> None:
         if not self.sim_clock:

@@ -29,7 +29,13 @@ import numpy as np
 from protocol.baxter import ARMS, arm_joint_names
 from protocol.messages import EndpointState, ExecutorGoal, ObjectDetection, Trajectory
 from services.executor import ik, motions
-from services.executor.safety import SafeCommand, SafetyLimits, SafetyState, make_safe_command
+from services.executor.safety import (
+    SafeCommand,
+    SafetyLimits,
+    SafetyState,
+    make_safe_command,
+    needs_catch_up,
+)
 
 A, B = "block_a", "block_b"
 # The press moves a fraction of a millimetre per command: IK errors of the default tolerance
@@ -54,6 +60,8 @@ class ActionSettings:
     speed_scale: float = 0.5  # safety: fraction of Baxter's joint speed limits allowed
     max_step: float = 0.25  # safety: largest command distance (rad) from the measured joints
     deadman_s: float = 0.2  # safety: a target older than this (s) is stale: hold
+    follow_engage_rad: float = 0.15  # follow: a target this far (rad, any of S0-E1) from the arm is caught up with slowly
+    follow_catch_up_fraction: float = 0.25  # follow: fraction of the speed limit used until the arm has caught up
     state_timeout_s: float = 1.0  # wall s without a joint state during motion: fault, hold
     table_z: float = -0.18  # table surface height in the base frame (m)
     block_height: float = 0.025  # brick body height without studs (m)
@@ -98,7 +106,7 @@ class ActionSettings:
     press_axis_sign: float = 1.0  # sign of the base-frame force z when pressing down (+z here)
     seat_tolerance: float = 0.003  # m: stopping higher than the seated height = not seated
     insert_search_attempts: int = 3  # presses after the first one that stopped high (0 = none)
-    insert_search_step: float = 0.001  # m A is shifted between presses (the stud clearance)
+    insert_search_step: float = 0.0018  # m A is shifted between presses (under the 2 mm band the studs enter: never past it)
     insert_search_lift: float = 0.002  # m A's underside clears the stud tops while shifting
     retreat_height: float = 0.10  # m the TCP rises after the release
     detection_max_age_s: float = 1.0  # detections older than this (robot time) are not used
@@ -127,7 +135,7 @@ class ActionSettings:
             "insert_slow_zone", "insert_contact_n", "insert_max_lead", "insert_max_travel",
             "insert_timeout_s", "seat_tolerance", "insert_search_step", "insert_search_lift",
             "retreat_height", "detection_max_age_s", "detection_z_tolerance", "align_wait_s",
-            "align_detection_gate",
+            "align_detection_gate", "follow_engage_rad",
             "locate_wait_s", "hold_dwell_s")
         for name in positive:
             v = getattr(self, name)
@@ -138,6 +146,8 @@ class ActionSettings:
                 raise ValueError(f"{name} must be a finite number >= 0")
         if not 0 < self.speed_scale <= 1 or not 0 < self.joint_speed_fraction <= 1:
             raise ValueError("speed_scale and joint_speed_fraction must be in (0, 1]")
+        if not 0 < self.follow_catch_up_fraction <= 1:
+            raise ValueError("follow_catch_up_fraction must be in (0, 1]")
         if not math.isfinite(self.table_z):
             raise ValueError("table_z must be finite")
         if not 0 <= self.grasp_min_opening < self.grasp_max_opening:
@@ -276,9 +286,11 @@ class RobotIO(ABC):
         """A command goes out now, off the regular schedule: the next is due a period later."""
         self._next_tick = self.now() + 0.75 * self.period
 
-    def send(self, target: np.ndarray | None, target_stamp: float | None = None) -> SafeCommand:
+    def send(self, target: np.ndarray | None, target_stamp: float | None = None,
+             speed_fraction: float = 1.0) -> SafeCommand:
         """Command ``target`` through the safety layer; ``target_stamp`` (s, robot clock) feeds
-        the deadman (default: now, for targets the executor computes itself)."""
+        the deadman (default: now, for targets the executor computes itself);
+        ``speed_fraction`` (<= 1) slows the rate limit further."""
         now = self.now()
         q = self.joints()
         if q is not None:
@@ -286,7 +298,7 @@ class RobotIO(ABC):
         if target is not None:
             self.safety = self.safety.with_target_stamp(now if target_stamp is None
                                                         else target_stamp)
-        cmd = make_safe_command(target, self.safety, now, self.limits)
+        cmd = make_safe_command(target, self.safety, now, self.limits, speed_fraction)
         self._emit(cmd, now)
         return cmd
 
@@ -421,7 +433,15 @@ class Actions:
         r.peak_press = 0.0
         wall0 = time.monotonic()
         try:
-            await r.tick()  # a fresh joint state before anything moves
+            while True:  # a fresh joint state before anything moves
+                try:
+                    await r.tick()
+                    break
+                except RobotFault:
+                    if goal.action != "follow":
+                        raise
+                    # Follow is a standing goal, often asked for while the robot (bridge)
+                    # is still starting: wait for its joint states rather than fault.
             t0 = r.now()
             self._deadline = t0 + goal.timeout_s if goal.timeout_s > 0 else math.inf
             if goal.action == "follow":
@@ -586,11 +606,20 @@ class Actions:
         started = False
         sent = 0
         sent_stamp = -math.inf  # stamp of the newest target forwarded
+        # Until the arm has once come within follow_engage_rad of the targets (a teacher who
+        # is elsewhere, a restarted executor) it closes the gap at a fraction of the speed.
+        caught_up = False
+        t_caught_up = math.nan
         while True:
             # Every joint state (100 Hz), not every command tick: a fresh target goes out on
             # the first state after it arrives (the teacher sees the robot 0-10 ms sooner);
             # without one, commands (holds) keep the tick rate.
-            await self._tick(every_state=True)
+            try:
+                await self._tick(every_state=True)
+            except RobotFault:
+                if started:
+                    raise  # states lost while following: a fault
+                continue  # a follow asked for before the robot publishes: wait for it
             latest = mapped()
             fresh = latest is not None and latest[1] > sent_stamp
             if not fresh and r.now() < r.next_tick_due():
@@ -601,14 +630,22 @@ class Actions:
                     age = math.inf if latest is None else r.now() - latest[1]
                     r.hold()
                     raise ActionFailed("deadman: teach targets stale",
-                                       {"age_s": round(age, 4), "commands": sent})
+                                       {"age_s": round(age, 4), "commands": sent,
+                                        "caught_up_s": round(t_caught_up, 3)})
                 if goal.timeout_s > 0 and r.now() - t_start > goal.timeout_s:
                     raise ActionFailed("timeout", {"waited_s": round(r.now() - t_start, 3)})
                 r.hold()
                 continue
             started = True
             q, stamp = latest
-            cmd = r.send(q, stamp)
+            meas = r.joints()
+            # The shoulder and elbow (S0-E1) sweep the arm; the wrist alone turns at full
+            # speed (the teacher's lead-in holds still while the mapper's fixed wrist is set).
+            if not caught_up and not needs_catch_up(q[:4], None if meas is None else meas[:4],
+                                                    self.s.follow_engage_rad):
+                caught_up = True
+                t_caught_up = r.now() - t_start
+            cmd = r.send(q, stamp, 1.0 if caught_up else self.s.follow_catch_up_fraction)
             sent += 1
             sent_stamp = stamp
             if cmd.held:
@@ -892,6 +929,10 @@ class Actions:
         s = self.s
         await self._tick()
         r.press_force_since()  # the window starts with this press
+        # The wrench in free air (A held above B): what the contact adds is the difference.
+        ep0 = r.endpoint()
+        free = (np.zeros(3), np.zeros(3)) if ep0 is None else \
+            (np.asarray(ep0.force, dtype=float), np.asarray(ep0.torque, dtype=float))
         gi = motions.GuardedInsert.start(float(r.tcp()[2]), r.now(), s.insert_config())
         q_seed = q_last = r.q()
         touched = False
@@ -925,8 +966,13 @@ class Actions:
             q_seed = res.q
             if dec.terminal:
                 ep = r.endpoint()
-                if ep is not None and abs(ep.force[2]) > 1.0:
-                    lever = np.array([-ep.torque[1], ep.torque[0]]) / ep.force[2]
+                if ep is not None:
+                    # The contact is on A's underside, below the hand-frame origin the
+                    # wrench is measured about.
+                    plane = -(s.tcp_offset + s.grasp_offset_z + s.block_height / 2)
+                    at = motions.contact_point(np.asarray(ep.force) - free[0],
+                                               np.asarray(ep.torque) - free[1], plane)
+                    lever = np.zeros(2) if at is None else at
                 break
             r.send(res.q)
             q_last = res.q

@@ -369,6 +369,24 @@ class GuardedInsert:
         return state, InsertDecision("descend", target, "")
 
 
+def contact_point(force: np.ndarray, torque: np.ndarray, plane_z: float,
+                  min_force: float = 1.0) -> np.ndarray | None:
+    """Where on the plane ``plane_z`` (m, along z from the sensor origin; negative below
+    it) a single contact force acts, in xy from the sensor origin, from a wrench measured
+    about that origin (torque = r x force). The lateral force counts too: a stud edge pushes
+    A sideways, and that force's moment about a sensor 7 cm above the contact is as large as
+    the press force's about the contact offset. None when the press force is below
+    ``min_force`` N (too little to tell) or the wrench is not finite."""
+    f = np.asarray(force, dtype=float)
+    t = np.asarray(torque, dtype=float)
+    if f.shape != (3,) or t.shape != (3,) or not (np.isfinite(f).all() and np.isfinite(t).all()):
+        return None
+    if abs(f[2]) < min_force:
+        return None
+    # tau_x = r_y f_z - r_z f_y ; tau_y = r_z f_x - r_x f_z
+    return np.array([(plane_z * f[0] - t[1]) / f[2], (t[0] + plane_z * f[1]) / f[2]])
+
+
 # --------------------------------------------------------------------------- alignment
 
 
@@ -414,6 +432,6 @@ def align_correction(perceived_a_xy: np.ndarray, perceived_b_xy: np.ndarray,
 
 __all__ = [
     "APPROACH_HEIGHT", "ARM4", "Correction", "GuardedInsert", "InsertConfig", "InsertDecision", "InsertOutcome",
-    "LINE_IK", "Plan", "TRANSPORT_IK", "WRIST", "align_correction", "cartesian_line",
+    "LINE_IK", "Plan", "TRANSPORT_IK", "WRIST", "align_correction", "cartesian_line", "contact_point",
     "min_jerk", "min_jerk_duration", "min_jerk_s", "retarget", "transport_plan",
 ]

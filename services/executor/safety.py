@@ -181,6 +181,17 @@ def limit_step(q_target: np.ndarray, q_current: np.ndarray,
     return out, out != q_target
 
 
+def needs_catch_up(q_target: np.ndarray, q_measured: np.ndarray | None, engage: float) -> bool:
+    """True when some joint of ``q_target`` is more than ``engage`` rad from the measured
+    position (or nothing is measured): a follower that starts (or restarts) far from its
+    leader closes the gap slowly rather than at full speed, since a straight joint-space
+    sweep at full speed can go through the table."""
+    if q_measured is None:
+        return True
+    diff = np.abs(np.asarray(q_target, dtype=float) - np.asarray(q_measured, dtype=float))
+    return bool(not np.all(np.isfinite(diff)) or diff.max() > engage)
+
+
 def deadman(last_target_stamp: float | None, now: float,
             timeout: float = 0.2) -> Literal["hold", "pass"]:
     """"hold" when no target arrived within ``timeout`` s (or never, or from the future by more
@@ -228,7 +239,8 @@ def _names(mask: np.ndarray, names: tuple[str, ...]) -> str:
 
 
 def make_safe_command(target: np.ndarray | None, state: SafetyState, now: float,
-                      limits: SafetyLimits | None = None) -> SafeCommand:
+                      limits: SafetyLimits | None = None,
+                      speed_fraction: float = 1.0) -> SafeCommand:
     """The command to send for ``target`` at time ``now``.
 
     Order (each stage sees the previous stage's output):
@@ -237,7 +249,8 @@ def make_safe_command(target: np.ndarray | None, state: SafetyState, now: float,
     2. shape and finiteness: a target that is not 7 finite numbers -> hold, naming the joints;
     3. position limits: clamp into [lower, upper];
     4. step limit: at most ``max_step`` from the measured position (skipped without one);
-    5. velocity limit: at most ``speed * dt`` from the last sent command, dt since it was sent,
+    5. velocity limit: at most ``speed * speed_fraction * dt`` from the last sent command
+       (``speed_fraction`` in (0, 1] only ever slows: a follower catching up), dt since it was sent,
        capped at ``deadman_timeout`` (after a pause motion restarts gently); with nothing sent
        within ``sent_valid_s`` (or a restarted robot clock) the measured position and
        ``nominal_dt`` are used, so motion restarts from where the arm is;
@@ -252,6 +265,8 @@ def make_safe_command(target: np.ndarray | None, state: SafetyState, now: float,
     """
     lim = limits or _DEFAULT_LIMITS
     names = lim.joint_names
+    if not 0.0 < speed_fraction <= 1.0:
+        raise ValueError(f"speed_fraction must be in (0, 1], got {speed_fraction}")
     # 1. deadman
     if target is None:
         return _hold(state, lim, ["hold: no target"], now)
@@ -290,9 +305,10 @@ def make_safe_command(target: np.ndarray | None, state: SafetyState, now: float,
         prev = None
         dt = 0.0
     if prev is not None:
-        out, m_vel = limit_velocity(out, prev, dt, lim.speed)
+        out, m_vel = limit_velocity(out, prev, dt, lim.speed * speed_fraction)
         if m_vel.any():
-            reasons.append(f"velocity limited (dt {dt:.4f} s): {_names(m_vel, names)}")
+            slow = f", {speed_fraction:g} of the speed limit" if speed_fraction < 1.0 else ""
+            reasons.append(f"velocity limited (dt {dt:.4f} s{slow}): {_names(m_vel, names)}")
     else:
         # Nothing sent and nothing measured: no reference to rate-limit against, so a jump
         # of unknown size would go out. Refuse instead.
@@ -309,5 +325,5 @@ def make_safe_command(target: np.ndarray | None, state: SafetyState, now: float,
 
 __all__ = [
     "SafeCommand", "SafetyLimits", "SafetyState", "clamp_to_limits", "deadman",
-    "limit_step", "limit_velocity", "make_safe_command", "refuse_non_finite",
+    "limit_step", "limit_velocity", "make_safe_command", "needs_catch_up", "refuse_non_finite",
 ]

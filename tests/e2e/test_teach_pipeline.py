@@ -131,7 +131,7 @@ async def test_teacher_node_paces_and_stamps_by_the_sim_clock(bus) -> None:
     t0 = 5_000_000_000
     async with running(probe, teacher, settle_s=0.1):
         for _ in range(500):  # planning first (about a second)
-            if teacher.teacher.starts:
+            if teacher.teacher.plans:
                 break
             await asyncio.sleep(0.01)
         # Sim time runs 4x faster than the wall clock here: the teacher must follow it.

@@ -116,6 +116,7 @@ class Run:
     t0: float
     bus: Bus
     restarts: list[tuple[str, str, str, float, float]] = field(default_factory=list)
+    back_after_s: float = math.inf  # the last kill: how long until the node ran again
 
     def say(self, text: str) -> None:
         print(f"[{time.monotonic() - self.t0:6.1f}s] {text}", flush=True)
@@ -176,6 +177,7 @@ class Run:
                                   f"{self.log(node)}")
         t_token = token["t"] - killed if token else math.nan
         self.restarts.append((phase, node, state or self.state(), t_token, back["t"] - killed))
+        self.back_after_s = back["t"] - killed
         self.say(f"killed {node} (pid {pid}) in {state or '?'}: token back after "
                  f"{t_token:.1f} s, running (pid {back['pid']}) after {back['t'] - killed:.1f} s")
         return killed
@@ -302,7 +304,10 @@ def _teach_phase(session: dict, store_dir: Path, t0: float) -> None:
         state = run.state()
         killed = run.kill(node, "teach", state)
         if moving:
-            _check_still(run, killed, "executor killed while following")
+            # In teach the sequencer re-arms follow for the restarted executor, so the arm
+            # may move again once it is back: the hold is checked until then.
+            _check_still(run, killed, "executor killed while following",
+                         until_s=run.back_after_s)
         after = read_store(store_dir)
         check_kept(before, after, f"after killing {node}")
         before = after
@@ -364,11 +369,14 @@ def _reproduce_phase(session: dict, store_dir: Path, t0: float) -> None:
     _restart_table(run)
 
 
-def _check_still(run: Run, killed: float, what: str) -> None:
-    """The arm's speed (from the robot's joint states) must settle below STILL."""
+def _check_still(run: Run, killed: float, what: str, until_s: float = math.inf) -> None:
+    """The arm's speed (from the robot's joint states) must settle below STILL within
+    HOLD_LIMIT_S and stay there for a second, or until ``until_s`` after the kill (when the
+    restarted executor may legitimately move it again), whichever comes first."""
     time.sleep(HOLD_LIMIT_S + 1.5)
     run.poll()
-    d = time_to_still(run.events.of("js"), killed, STILL, hold_for=HOLD_LIMIT_S + 1.0)
+    hold_for = max(HOLD_LIMIT_S + 0.2, min(HOLD_LIMIT_S + 1.0, until_s))
+    d = time_to_still(run.events.of("js"), killed, STILL, hold_for=hold_for)
     run.say(f"{what}: arm at {d['speed_at']:.2f} rad/s, still (< {STILL} rad/s) after "
             f"{1e3 * d['reaction_s']:.0f} ms")
     print(f"HOLD_AFTER_EXECUTOR_KILL_MS {1e3 * d['reaction_s']:.0f}")

@@ -298,7 +298,8 @@ async def test_press_above_the_abort_limit_is_a_force_limit() -> None:
 
 
 async def test_press_on_the_stud_tops_is_not_called_seated() -> None:
-    s = settings(align_tolerance=0.006)  # so the 5 mm error is not corrected
+    # align_tolerance: the 5 mm error is not corrected; no search: the first press decides.
+    s = settings(align_tolerance=0.006, insert_search_attempts=0)
     world = FakeWorld(s)
     actions = Actions(world, s)
     await run_sequence(world, actions, ["locate", "approach", "descend", "grasp", "lift"])
@@ -323,7 +324,7 @@ async def test_press_on_the_studs_searches_towards_the_touching_rim_and_seats() 
     assert res.success, (res.cause, res.detail)
     assert res.detail["attempts"] == 2.0
     shift = np.array([res.detail["search_x_mm"], res.detail["search_y_mm"]])
-    np.testing.assert_allclose(shift, -1.0 * np.array([c, si]), atol=1e-3)  # mm, rounded
+    np.testing.assert_allclose(shift, -1.8 * np.array([c, si]), atol=1e-3)  # mm, rounded
     assert world.a[2] - world.b[2] == pytest.approx(SEATED_DZ, abs=1e-6)
     assert res.detail["peak_force_n"] <= s.insert_force_n + 5
 
@@ -457,6 +458,54 @@ async def test_follow_never_sends_a_nan_target() -> None:
     # Held where the last good target put it.
     before = [q for t, q in world.sent if t < 1.0]
     np.testing.assert_array_equal(world.sent[-1][1], before[-1])
+
+
+async def test_follow_closes_a_large_gap_slowly_then_tracks_at_full_speed() -> None:
+    """A teacher far from the arm (a restarted executor, a teacher standing elsewhere): the
+    arm catches up at follow_catch_up_fraction of the speed limit, then tracks as usual."""
+    s = settings()
+    world = FakeWorld(s)
+    teacher = Teacher(world)
+    teacher.q0 = teacher.q0 + np.array([0.6, 0, 0, -0.4, 0, 0, 0])  # 0.6 rad away
+    teacher.until = 6.0
+    res = await Actions(world, s).run(goal("follow"), teacher)
+    assert not res.success and res.cause == "deadman: teach targets stale"
+    caught_up = res.detail["caught_up_s"]
+    t_sent = np.array([t for t, _ in world.sent])
+    q_sent = np.stack([q for _, q in world.sent])
+    speed = np.abs(np.diff(q_sent, axis=0)) / np.maximum(np.diff(t_sent), 1e-9)[:, None]
+    limit = MAX_SPEED * s.speed_scale
+    before = t_sent[1:] < caught_up - 0.05
+    after = t_sent[1:] > caught_up + 0.05
+    print(f"caught up after {caught_up:.2f} s; peak speed before "
+          f"{(speed[before] / limit).max():.2f}, after {(speed[after] / limit).max():.2f} "
+          "of the limit")
+    # 0.6 rad at a quarter of 1 rad/s takes over 2 s; the sine moves the goal meanwhile.
+    assert 1.5 < caught_up < 5.0
+    assert (speed[before] <= limit * s.follow_catch_up_fraction * (1 + 1e-6)).all()
+    assert (speed[after] / limit).max() <= 1 + 1e-6
+    # Tracking afterwards: the last command is the last target.
+    expected = teacher.q0 + np.array([0.3, 0, 0, 0.2, 0, 0, 0]) * math.sin(teacher.last_t)
+    assert np.abs(q_sent[-1] - expected).max() < 1e-9
+    assert_every_command_safe(world, s)
+
+
+async def test_follow_asked_for_before_the_robot_publishes_waits_for_it() -> None:
+    """The sequencer asks for follow as soon as the executor is up, maybe before the robot
+    bridge publishes: follow waits for joint states instead of faulting, then follows."""
+    s = settings()
+    world = FakeWorld(s)
+    world.alive = False
+    teacher = Teacher(world)
+    teacher.until = 1.0
+    task = asyncio.ensure_future(Actions(world, s).run(goal("follow"), teacher))
+    for _ in range(50):
+        await asyncio.sleep(0)
+    assert not task.done() and world.sent == []
+    world.alive = True
+    res = await task
+    assert not res.success and res.cause == "deadman: teach targets stale"
+    assert res.detail["commands"] > 10  # it followed once the states came
 
 
 async def test_follow_waits_for_the_first_target_then_times_out() -> None:

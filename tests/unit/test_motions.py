@@ -332,3 +332,22 @@ def test_pick_approach_from_38cm_above_the_table_is_plannable(x: float, y: float
     plan = m.cartesian_line("right", start.q, above, grasp, YAW0, speed=0.1, dt=0.05)
     assert plan.ok, plan.reason
     assert np.linalg.norm(forward_kinematics("right", plan.q[-1])[:3, 3] - grasp) < 1e-3
+
+
+def test_contact_point_recovers_where_a_force_acts_including_its_lateral_part() -> None:
+    plane = -0.073  # A's underside below the sensor origin
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        r = np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.015, 0.015), plane])
+        f = np.array([rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(5, 20)])
+        at = m.contact_point(f, np.cross(r, f), plane)
+        assert at is not None
+        np.testing.assert_allclose(at, r[:2], atol=1e-12)
+    # Ignoring the lateral force would have been millimetres off: a 1 N push at 7 cm.
+    r = np.array([0.002, 0.0, plane])
+    f = np.array([1.0, 0.0, 14.0])
+    tau = np.cross(r, f)
+    assert abs(-tau[1] / f[2] - r[0]) > 0.004
+    # Too little press force, or a bad reading: no answer.
+    assert m.contact_point(np.array([0.0, 0.0, 0.5]), np.zeros(3), plane) is None
+    assert m.contact_point(np.array([0.0, math.nan, 9.0]), np.zeros(3), plane) is None

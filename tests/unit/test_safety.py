@@ -19,6 +19,7 @@ from services.executor.safety import (
     limit_step,
     limit_velocity,
     make_safe_command,
+    needs_catch_up,
     refuse_non_finite,
 )
 
@@ -164,6 +165,33 @@ def test_combined_rate_limits_and_converges() -> None:
         assert np.all(step <= lim.speed * 0.01 + 1e-12)
         state = state.with_sent(cmd, now).with_measured(cmd.positions_sent)
     assert np.allclose(state.last_sent, goal)
+
+
+def test_speed_fraction_only_slows_and_is_validated() -> None:
+    lim = SafetyLimits(speed_scale=0.5)
+    q = MID.copy()
+    state = SafetyState(last_sent=q, last_sent_stamp=0.0, measured=q, last_target_stamp=0.01)
+    goal = q + 0.2
+    full = make_safe_command(goal, state, 0.01, lim)
+    slow = make_safe_command(goal, state, 0.01, lim, speed_fraction=0.25)
+    np.testing.assert_allclose(np.abs(full.positions_sent - q), lim.speed * 0.01)
+    np.testing.assert_allclose(np.abs(slow.positions_sent - q), 0.25 * lim.speed * 0.01)
+    assert any("0.25 of the speed limit" in r for r in slow.reasons)
+    for bad in (0.0, -0.5, 1.5, math.nan):
+        with pytest.raises(ValueError, match="speed_fraction"):
+            make_safe_command(goal, state, 0.01, lim, speed_fraction=bad)
+
+
+def test_needs_catch_up_when_any_joint_is_far_or_nothing_is_measured() -> None:
+    q = MID.copy()
+    assert not needs_catch_up(q + 0.1, q, 0.15)
+    far = q.copy()
+    far[3] += 0.2
+    assert needs_catch_up(far, q, 0.15)
+    assert needs_catch_up(q, None, 0.15)
+    nan = q.copy()
+    nan[0] = math.nan
+    assert needs_catch_up(nan, q, 0.15)
 
 
 def test_combined_step_limit_against_measured() -> None:
