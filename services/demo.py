@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import math
 import queue
 import shutil
 import sys
@@ -50,6 +51,28 @@ class DemoOptions:
         self.nodes_log = self.out / "logs"
 
 
+def _yaw(q: list[float]) -> float:
+    w, x, y, z = q
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def pre_insert_error(truth: m.SimTruth) -> dict[str, float]:
+    """Where A was over B when the press began (ground truth): the x-y offset in B's frame
+    (mm, x along B's long side) and the yaw difference (deg; a brick looks the same turned
+    half a turn). What the alignment left for the guarded insert to cope with."""
+    poses = {o.name: o for o in truth.objects}
+    a, b = poses.get("block_a"), poses.get("block_b")
+    if a is None or b is None:
+        return {}
+    yb = _yaw(b.orientation)
+    d = np.asarray(a.position[:2]) - np.asarray(b.position[:2])
+    c, si = math.cos(yb), math.sin(yb)
+    dyaw = math.remainder(_yaw(a.orientation) - yb, math.pi)
+    return {"x_mm": round(1e3 * (c * d[0] + si * d[1]), 2),
+            "y_mm": round(1e3 * (-si * d[0] + c * d[1]), 2),
+            "yaw_deg": round(math.degrees(dyaw), 2)}
+
+
 class Watcher(Node):
     """The demo's own node: listens for what the demo reports (status, forces, truth,
     detections, health, liveliness) and sends the operator's task commands. It runs on its
@@ -64,6 +87,7 @@ class Watcher(Node):
         self.status: queue.Queue[m.TaskStatus] = queue.Queue()
         self.lock = threading.Lock()
         self.last_truth: m.SimTruth | None = None
+        self.pre_insert_truth: m.SimTruth | None = None  # as the press began (diagnostics)
         self.force_log: list[tuple[float, str, float]] = []  # (t, state, |force z|)
         self.state = ""
         self.alive: set[str] = set()
@@ -97,6 +121,9 @@ class Watcher(Node):
             return  # the once-a-second repeat for late joiners, not a transition
         self.status.put(msg)
         self.state = msg.state
+        if msg.state == "reproduce/insert/descend":
+            with self.lock:
+                self.pre_insert_truth = self.last_truth
 
     def _objects(self, key: str, msg: m.ObjectDetections) -> None:
         with self.lock:
@@ -357,6 +384,10 @@ class Demo:
         self.summary["alignment_error_mm"] = round(dxy * 1e3, 2)
         self.summary["height_error_mm"] = round(dz * 1e3, 2)
         self.summary["seated"] = ok
+        with w.lock:
+            before = w.pre_insert_truth
+        if before is not None:
+            self.summary["pre_insert"] = pre_insert_error(before)
 
     def metrics_and_plots(self) -> None:
         """M1/M2/M3 of the learned trajectory against the stored demonstrations (on the

@@ -88,6 +88,7 @@ class Eval(Demo):
         return {"seed": seed, "success": ok and seated, "seated": seated,
                 "peak_force_n": self.summary.get("peak_force_n"),
                 "alignment_error_mm": self.summary.get("alignment_error_mm"),
+                "pre_insert": self.summary.get("pre_insert", {}),
                 "time_s": round(time.monotonic() - t0, 1), "cause": "" if ok and seated else cause}
 
     def success_rate(self) -> float:
@@ -110,12 +111,17 @@ class Eval(Demo):
         n = len(self.results)
         ok = [r for r in self.results if r["success"]]
         forces = [r["peak_force_n"] for r in ok if r["peak_force_n"] is not None]
-        print(f"\n{'seed':>6s} {'result':8s} {'peak N':>7s} {'align mm':>9s} {'time s':>7s}  cause")
+        # "before press": what alignment left (truth, B's frame): x, y (mm) and yaw (deg).
+        print(f"\n{'seed':>6s} {'result':8s} {'peak N':>7s} {'align mm':>9s} "
+              f"{'before press x/y mm, yaw deg':>29s} {'time s':>7s}  cause")
         for r in self.results:
             force = "-" if r["peak_force_n"] is None else f"{r['peak_force_n']:.1f}"
             align = "-" if r["alignment_error_mm"] is None else f"{r['alignment_error_mm']:.2f}"
+            pre = r.get("pre_insert") or {}
+            before = (f"{pre['x_mm']:+6.2f} {pre['y_mm']:+6.2f} {pre['yaw_deg']:+6.2f}"
+                      if pre else "-")
             print(f"{r['seed']:6d} {'seated' if r['success'] else 'failed':8s} {force:>7s} "
-                  f"{align:>9s} {r['time_s']:7.1f}  {r['cause']}")
+                  f"{align:>9s} {before:>29s} {r['time_s']:7.1f}  {r['cause']}")
         print(f"\nsuccess rate {len(ok)}/{n} = {self.success_rate():.0%}"
               + (f"; peak force in successful trials max {max(forces):.1f} N, "
                  f"mean {sum(forces) / len(forces):.1f} N" if forces else ""))

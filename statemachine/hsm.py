@@ -182,7 +182,7 @@ DEFAULT_TIMEOUTS_S: dict[str, float] = {
     "reproduce": 30.0,
     "reproduce/pick/locate": 10.0,
     "reproduce/pick/grasp": 10.0,
-    "reproduce/insert/descend": 90.0,  # up to four guarded presses of 15 s, with the moves between
+    "reproduce/insert/descend": 120.0,  # up to six guarded presses (15 s limit each, 3-5 s typical) and the moves between
     "reproduce/insert/seated": 5.0,
     "reproduce/release": 5.0,
 }

@@ -44,6 +44,9 @@ PRESS_IK = ik.IKConfig(tol_position=1e-6, tol_orientation=1e-5, restarts=0)
 # A plan starting further than this (rad) from the arm gets a joint move to its start first;
 # closer, the rate limiter absorbs the difference in the first commands.
 PREMOVE_TOL = 0.01
+# A detection this far (m) from the remembered one means the block was moved (per-frame
+# noise is about 0.5 mm).
+MOVED = 0.005
 # Robot time (s) between two plan samples beyond which the plan pauses instead of jumping.
 MAX_PLAN_GAP_S = 0.1
 
@@ -100,12 +103,14 @@ class ActionSettings:
     insert_slow_zone: float = 0.002  # m either side of the expected seated height: slow
     insert_contact_n: float = 3.0  # N: a force this large also means touching (slow steps)
     insert_min_speed_fraction: float = 0.2  # slow speed x this at the threshold (linear from contact)
-    insert_max_lead: float = 0.002  # m the press target may run below the measured TCP
+    insert_max_lead: float = 0.003  # m the press target may run below the measured TCP (2 mm stalled some postures under 14 N)
     insert_max_travel: float = 0.02  # m of press travel without seating = a miss
     insert_timeout_s: float = 15.0  # s for each guarded press (a search retry gets its own)
     press_axis_sign: float = 1.0  # sign of the base-frame force z when pressing down (+z here)
     seat_tolerance: float = 0.003  # m: stopping higher than the seated height = not seated
-    insert_search_attempts: int = 3  # presses after the first one that stopped high (0 = none)
+    insert_search_attempts: int = 5  # presses after the first one that stopped high (0 = none)
+    insert_search_yaw: float = 0.052  # rad A is turned when the contact says nothing new about xy (3 deg)
+    insert_search_twist_nm: float = 0.015  # N m: a twist this strong about the press axis says A is turned (about 1.5 deg or more): turn first
     insert_search_step: float = 0.0018  # m A is shifted between presses (under the 2 mm band the studs enter: never past it)
     insert_search_lift: float = 0.002  # m A's underside clears the stud tops while shifting
     retreat_height: float = 0.10  # m the TCP rises after the release
@@ -115,6 +120,7 @@ class ActionSettings:
     align_wait_s: float = 0.5  # s to wait for a detection of A in the hand before estimating
     align_detection_gate: float = 0.005  # m: a held-A detection further from the grasp estimate is something else
     locate_wait_s: float = 3.0  # s to wait for both blocks in view
+    locate_average_s: float = 1.0  # s of detections averaged for each block (per-frame noise ~0.5 mm, ~1 deg); 0: the newest only
     hold_dwell_s: float = 0.5  # s a "hold" goal holds before reporting (params duration_s)
     home: list[float] = field(default_factory=list)  # home joints (7); empty = neutral down
 
@@ -135,7 +141,7 @@ class ActionSettings:
             "insert_slow_zone", "insert_contact_n", "insert_max_lead", "insert_max_travel",
             "insert_timeout_s", "seat_tolerance", "insert_search_step", "insert_search_lift",
             "retreat_height", "detection_max_age_s", "detection_z_tolerance", "align_wait_s",
-            "align_detection_gate", "follow_engage_rad",
+            "align_detection_gate", "follow_engage_rad", "insert_search_yaw", "insert_search_twist_nm",
             "locate_wait_s", "hold_dwell_s")
         for name in positive:
             v = getattr(self, name)
@@ -160,6 +166,8 @@ class ActionSettings:
             raise ValueError("insert_contact_n must be below insert_force_n")
         if self.press_axis_sign not in (1.0, -1.0):
             raise ValueError("press_axis_sign must be 1 or -1")
+        if not (math.isfinite(self.locate_average_s) and self.locate_average_s >= 0):
+            raise ValueError("locate_average_s must be a finite number >= 0")
         if self.align_iterations < 1:
             raise ValueError("align_iterations must be >= 1")
         if self.insert_search_attempts < 0:
@@ -663,19 +671,52 @@ class Actions:
                 raise ActionFailed(f"object not found: {label} not on the table",
                                    {"z": round(objs[label].position[2], 4)})
         m = self.memory
-        m.a, m.b = objs[A], objs[B]
+        (m.a, m.b), frames = await self._averaged((A, B), objs)
         m.holding = False
         m.insert_xy = m.place_xy = None
         m.a_in_hand = np.zeros(3)
         return {"a_x": m.a.position[0], "a_y": m.a.position[1], "a_z": m.a.position[2],
                 "a_yaw": m.a.yaw, "b_x": m.b.position[0], "b_y": m.b.position[1],
-                "b_z": m.b.position[2], "b_yaw": m.b.yaw}
+                "b_z": m.b.position[2], "b_yaw": m.b.yaw,
+                "a_frames": float(frames[A]), "b_frames": float(frames[B])}
 
     def _on_table(self, det: ObjectDetection | None) -> bool:
         """A detection that can be a block standing on the table (the red arm seen as "A"
         half a metre up, say, is not)."""
         return det is not None and abs(det.position[2] - self.s.block_on_table_z) <= \
             self.s.detection_z_tolerance
+
+    async def _averaged(self, labels: tuple[str, ...], first: dict[str, ObjectDetection]
+                        ) -> tuple[list[ObjectDetection], dict[str, int]]:
+        """Each label's detections over locate_average_s (robot time, new frames only,
+        plausible ones only, starting with ``first``) merged into one by
+        :func:`motions.mean_detection`, and how many frames each merged; the arm holds
+        meanwhile."""
+        r = self.robot
+        seen = {lbl: [first[lbl]] for lbl in labels}
+        stamp = d[0] if (d := r.detections()) is not None else -math.inf
+        t_end = r.now() + self.s.locate_average_s
+        while r.now() < t_end:
+            await self._tick()
+            r.hold()
+            d = r.detections()
+            if d is None or d[0] <= stamp:
+                continue
+            stamp = d[0]
+            for lbl in labels:
+                det = self._fresh().get(lbl)
+                if self._on_table(det):
+                    assert det is not None
+                    seen[lbl].append(det)
+        out = []
+        for lbl in labels:
+            dets = seen[lbl]
+            pos, yaw = motions.mean_detection(np.array([x.position for x in dets]),
+                                              np.array([x.yaw for x in dets]))
+            out.append(ObjectDetection(label=lbl, position=pos.tolist(), yaw=yaw,
+                                       pixel=dets[-1].pixel, area_px=dets[-1].area_px,
+                                       confidence=float(np.mean([x.confidence for x in dets]))))
+        return out, {lbl: len(seen[lbl]) for lbl in labels}
 
     def _refresh(self, label: str) -> ObjectDetection:
         """The newest fresh, plausible detection of ``label``, else the remembered one."""
@@ -692,6 +733,12 @@ class Actions:
         """Open the gripper and go to APPROACH_HEIGHT above A, pointing down at A's yaw."""
         r = self.robot
         a = self._refresh(A)
+        known = self.memory.a
+        if known is None or np.linalg.norm(np.subtract(a.position, known.position)) > MOVED:
+            # A moved since locate (or was never located): average its new place afresh.
+            a = (await self._averaged((A,), {A: a}))[0][0]
+        else:
+            a = known  # still where locate's average put it
         self.memory.a = a
         yaw = ik.symmetric_yaw(a.yaw, self.rest_yaw)
         above = self._grasp_tcp(a)
@@ -916,9 +963,10 @@ class Actions:
                 "a_detections": float(seen)}
 
     async def _press(self, xy: np.ndarray, yaw: float, seated_tcp_z: float | None
-                     ) -> tuple[motions.InsertDecision, dict[str, float], np.ndarray]:
-        """One guarded press at TCP ``xy``: the decision, numbers, and where the contact is
-        (xy lever of the press force about the hand axis, from the wrist torque, m).
+                     ) -> tuple[motions.InsertDecision, dict[str, float], np.ndarray, float]:
+        """One guarded press at TCP ``xy``: the decision, numbers, where the contact is (xy
+        from the hand axis on A's underside, m, from the wrist wrench) and how it twists A
+        about the press axis (N m).
 
         The target streams down at insert_speed to just above B's stud tops, then at
         insert_slow_speed (tapered with the force once touching) to the seat; each step is in
@@ -937,6 +985,7 @@ class Actions:
         q_seed = q_last = r.q()
         touched = False
         lever = np.zeros(2)
+        twist = 0.0  # N m about the press axis at the end (what the contact twists A by)
         t_last = r.now()
         while True:
             force = r.press_force_since()  # peaks between updates count
@@ -973,6 +1022,7 @@ class Actions:
                     at = motions.contact_point(np.asarray(ep.force) - free[0],
                                                np.asarray(ep.torque) - free[1], plane)
                     lever = np.zeros(2) if at is None else at
+                    twist = float(ep.torque[2] - free[1][2])
                 break
             r.send(res.q)
             q_last = res.q
@@ -994,15 +1044,16 @@ class Actions:
         await self._wait(0.1)
         z_end = float(r.tcp()[2])
         detail = {"travel_mm": _mm(gi.z_start - z_end), "force_n": round(force, 3),
-                  "lead_mm": _mm(-lead)}
+                  "lead_mm": _mm(-lead), "twist_nm": round(twist, 4)}
         if seated_tcp_z is not None:
             detail["seat_height_error_mm"] = _mm(z_end - seated_tcp_z)
-        return dec, detail, lever
+        return dec, detail, lever, twist
 
-    def _search_step(self, lever: np.ndarray) -> np.ndarray | None:
-        """Which way to shift A after it landed on B's studs: towards the rim that touched
-        (the wrist torque says where the press force acts), along B's axis that rim is
-        across, by insert_search_step. None when the contact is too central to tell."""
+    def _search_steps(self, lever: np.ndarray) -> list[np.ndarray]:
+        """Which ways to shift A after it landed on B's studs, best first: towards the rim
+        that touched (the wrist wrench says where the press force acts), along B's axis that
+        rim is across, then along B's other axis (towards the contact's side of it, then
+        away), each by insert_search_step. None when the contact is too central to tell."""
         b = self.memory.b
         yaw = 0.0 if b is None else b.yaw
         c, si = math.cos(yaw), math.sin(yaw)
@@ -1010,17 +1061,25 @@ class Actions:
         # Normalised by the half sizes (60 x 30 mm brick): an end wall is 30 mm out, a side 15.
         score = np.abs(along) / np.array([0.03, 0.015])
         if score.max() < 0.25:
-            return None
-        axis = int(np.argmax(score))
-        step_b = np.zeros(2)
-        step_b[axis] = math.copysign(self.s.insert_search_step, along[axis])
-        return np.array([c * step_b[0] - si * step_b[1], si * step_b[0] + c * step_b[1]])
+            return []
+        first = int(np.argmax(score))
+        other = 1 - first
+        side = math.copysign(1.0, along[other]) if along[other] != 0 else 1.0
+        steps_b = [(first, math.copysign(1.0, along[first])), (other, side), (other, -side)]
+        out = []
+        for axis, sign in steps_b:
+            step_b = np.zeros(2)
+            step_b[axis] = sign * self.s.insert_search_step
+            out.append(np.array([c * step_b[0] - si * step_b[1], si * step_b[0] + c * step_b[1]]))
+        return out
 
     async def insert(self, params: dict[str, float]) -> dict[str, float]:
         """Guarded press: small steps down until the press force reaches the threshold; abort
         above the limit, on a timeout or after too much travel; then check the height. A
-        press that stops high (A on B's stud tops) backs off, shifts towards the touching rim
-        and presses again, up to insert_search_attempts times."""
+        press that stops high (A on B's stud tops) backs off, shifts A towards the touching
+        rim (or, when the contact says nothing new about where it is, turns A the way the
+        contact twists it) and presses again, up to insert_search_attempts times, never
+        twice at the same place."""
         r = self.robot
         s = self.s
         xy = (self.memory.insert_xy if self.memory.insert_xy is not None
@@ -1029,11 +1088,13 @@ class Actions:
         b = self.memory.b
         seated_tcp_z = (None if b is None else
                         self._block_z(b) + s.block_height + s.grasp_offset_z)
-        shift = np.zeros(2)
+        xy0, yaw0 = xy.copy(), yaw
+        tried = [(xy.copy(), yaw)]
         for attempt in range(s.insert_search_attempts + 1):
-            dec, detail, lever = await self._press(xy, yaw, seated_tcp_z)
+            dec, detail, lever, twist = await self._press(xy, yaw, seated_tcp_z)
             detail.update(peak_force_n=round(r.peak_press, 3), attempts=float(attempt + 1),
-                          search_x_mm=_mm(shift[0]), search_y_mm=_mm(shift[1]))
+                          search_x_mm=_mm(xy[0] - xy0[0]), search_y_mm=_mm(xy[1] - xy0[1]),
+                          search_yaw_deg=round(math.degrees(math.remainder(yaw - yaw0, math.tau)), 2))
             if dec.outcome == "force_limit":
                 raise ActionFailed("force limit", detail)
             if dec.outcome != "seated":
@@ -1045,22 +1106,50 @@ class Actions:
             if not high:
                 self.memory.insert_xy = xy
                 return detail
-            step = self._search_step(lever)
             detail["contact_x_mm"], detail["contact_y_mm"] = _mm(lever[0]), _mm(lever[1])
-            if attempt == s.insert_search_attempts or step is None:
+            nxt = None if attempt == s.insert_search_attempts else \
+                self._search_next(xy, yaw, yaw0, lever, twist, tried)
+            if nxt is None:
                 break
             self.log(f"insert: stopped {detail['seat_height_error_mm']:.1f} mm high, contact "
-                     f"at {np.round(lever * 1e3, 1).tolist()} mm: shifting {step * 1e3} mm")
-            # Back off, shift, and press again from just above the stud tops.
+                     f"at {np.round(lever * 1e3, 1).tolist()} mm, twist {twist:.4f} N m: "
+                     f"shifting {np.round((nxt[0] - xy) * 1e3, 2).tolist()} mm, turning "
+                     f"{math.degrees(nxt[1] - yaw):.1f} deg")
+            # Back off, move, and press again from just above the stud tops.
             up = r.tcp()
             up[2] += s.insert_search_lift
             if seated_tcp_z is not None:  # clear the stud tops even if A went part way in
                 up[2] = max(up[2], seated_tcp_z + s.stud_height + s.insert_search_lift)
             await self.line_to(up, yaw, s.fine_speed)
-            xy = xy + step
-            shift += step
+            xy, yaw = nxt
+            tried.append((xy.copy(), yaw))
             await self.line_to(np.array([xy[0], xy[1], up[2]]), yaw, s.fine_speed)
         raise ActionFailed("not seated: stopped high (misaligned?)", detail)
+
+    def _search_next(self, xy: np.ndarray, yaw: float, yaw0: float, lever: np.ndarray,
+                     twist: float, tried: list[tuple[np.ndarray, float]]
+                     ) -> tuple[np.ndarray, float] | None:
+        """Where to press next (after a twist of insert_search_twist_nm or more: the turns
+        first): a shift towards the touching rim, else across the other axis
+        (a shift back to where A already stopped high says the error is not along the
+        first), else (a contact too central to tell, or every shift tried) A turned
+        insert_search_yaw from the aligned yaw ``yaw0``, first the way the contact twists it,
+        then the other way, then back to ``yaw0``; None when every candidate was tried.
+        (Turns never add up: the perceived yaw is off by a degree or so, the twist is a weak
+        hint.)"""
+        s = self.s
+
+        def new(c: tuple[np.ndarray, float]) -> bool:
+            return all(np.linalg.norm(c[0] - t[0]) > 0.4 * s.insert_search_step or
+                       abs(math.remainder(c[1] - t[1], math.tau)) > 0.4 * s.insert_search_yaw
+                       for t in tried)
+
+        shifts = [(xy + step, yaw) for step in self._search_steps(lever)]
+        first = math.copysign(s.insert_search_yaw, twist) if twist != 0 else s.insert_search_yaw
+        turns = [(xy.copy(), yaw0 + first), (xy.copy(), yaw0 - first), (xy.copy(), yaw0)]
+        # A strong twist: A is turned on B (the studs push it back), whatever the lever says.
+        candidates = turns + shifts if abs(twist) >= s.insert_search_twist_nm else shifts + turns
+        return next((c for c in candidates if new(c)), None)
 
     async def release(self, params: dict[str, float]) -> dict[str, float]:
         """Open the gripper (a ramp of the opening, like the close: snapping the fingers off a

@@ -387,6 +387,19 @@ def contact_point(force: np.ndarray, torque: np.ndarray, plane_z: float,
     return np.array([(plane_z * f[0] - t[1]) / f[2], (t[0] + plane_z * f[1]) / f[2]])
 
 
+def mean_detection(positions: np.ndarray, yaws: np.ndarray) -> tuple[np.ndarray, float]:
+    """One estimate from several frames' detections of a block that does not move: the
+    median position per axis (a frame with a stray blob counts little) and the mean yaw of
+    a shape that looks the same turned half a turn (mean of 2 yaw on the circle, halved).
+    ``positions`` (n, 3), ``yaws`` (n,); n >= 1."""
+    p = np.asarray(positions, dtype=float).reshape(-1, 3)
+    y = np.asarray(yaws, dtype=float).reshape(-1)
+    if len(p) == 0 or len(p) != len(y):
+        raise ValueError("mean_detection needs as many positions as yaws, at least one")
+    yaw = 0.5 * math.atan2(float(np.sin(2 * y).mean()), float(np.cos(2 * y).mean()))
+    return np.median(p, axis=0), yaw
+
+
 # --------------------------------------------------------------------------- alignment
 
 
@@ -432,6 +445,6 @@ def align_correction(perceived_a_xy: np.ndarray, perceived_b_xy: np.ndarray,
 
 __all__ = [
     "APPROACH_HEIGHT", "ARM4", "Correction", "GuardedInsert", "InsertConfig", "InsertDecision", "InsertOutcome",
-    "LINE_IK", "Plan", "TRANSPORT_IK", "WRIST", "align_correction", "cartesian_line", "contact_point",
+    "LINE_IK", "Plan", "TRANSPORT_IK", "WRIST", "align_correction", "cartesian_line", "contact_point", "mean_detection",
     "min_jerk", "min_jerk_duration", "min_jerk_s", "retarget", "transport_plan",
 ]

@@ -243,6 +243,42 @@ async def test_locate_names_the_missing_block() -> None:
     assert not res.success and res.cause == "object not found: block_b"
 
 
+class NoisyWorld(FakeWorld):
+    """Every frame's detections off by fresh noise: 1 mm per axis, 2 deg of yaw."""
+
+    def __init__(self, settings: ActionSettings, seed: int = 0) -> None:
+        super().__init__(settings)
+        self.rng = np.random.default_rng(seed)
+
+    def detections(self):
+        t, objs = super().detections()
+        noisy = {}
+        for label, d in objs.items():
+            noisy[label] = ObjectDetection(
+                label=label, position=(np.array(d.position) + self.rng.normal(0, 0.001, 3)).tolist(),
+                yaw=d.yaw + self.rng.normal(0, math.radians(2.0)))
+        return t, noisy
+
+
+async def test_locate_averages_a_second_of_frames() -> None:
+    s = settings()
+    world = NoisyWorld(s)
+    actions = Actions(world, s)
+    res = await actions.run(goal("locate"))
+    assert res.success and res.detail["a_frames"] >= 50 and res.detail["b_frames"] >= 50
+    a, b = actions.memory.a, actions.memory.b
+    err_a = np.linalg.norm(np.array(a.position[:2]) - world.a[:2])
+    err_b = np.linalg.norm(np.array(b.position[:2]) - world.b[:2])
+    print(f"averaged over {res.detail['a_frames']:.0f} frames: A {err_a * 1e3:.2f} mm, "
+          f"B {err_b * 1e3:.2f} mm off; yaw {math.degrees(a.yaw - world.a_yaw):+.2f} deg")
+    assert err_a < 0.0006 and err_b < 0.0006  # one frame: 1.4 mm rms
+    assert abs(a.yaw - world.a_yaw) < math.radians(0.7)
+    # Without averaging the estimate is one frame's.
+    one = Actions(NoisyWorld(settings(locate_average_s=0.0)), settings(locate_average_s=0.0))
+    res = await one.run(goal("locate"))
+    assert res.success and res.detail["a_frames"] == 1.0
+
+
 async def test_unreachable_block_is_refused_with_the_reason() -> None:
     s = settings()
     world = FakeWorld(s, a_xy=(1.6, -0.2))
@@ -327,6 +363,50 @@ async def test_press_on_the_studs_searches_towards_the_touching_rim_and_seats() 
     np.testing.assert_allclose(shift, -1.8 * np.array([c, si]), atol=1e-3)  # mm, rounded
     assert world.a[2] - world.b[2] == pytest.approx(SEATED_DZ, abs=1e-6)
     assert res.detail["peak_force_n"] <= s.insert_force_n + 5
+
+
+def test_search_shifts_then_turns_within_bounds_and_never_repeats_a_place() -> None:
+    s = settings()
+    world = FakeWorld(s)
+    actions = Actions(world, s)
+    actions.memory.b = ObjectDetection(label=B, position=world.b.tolist(), yaw=0.0)
+    xy0, yaw0 = np.array([0.6, -0.4]), 0.5
+    tried = [(xy0.copy(), yaw0)]
+
+    def next_(xy, yaw, lever, twist):
+        nxt = actions._search_next(xy, yaw, yaw0, np.asarray(lever), twist, tried)
+        if nxt is not None:
+            tried.append(nxt)
+        return nxt
+
+    # A contact at A's +x end wall: shift +x by one step, yaw kept.
+    xy1, yaw1 = next_(xy0, yaw0, [0.025, 0.0], 0.0)
+    np.testing.assert_allclose(xy1 - xy0, [s.insert_search_step, 0.0])
+    assert yaw1 == yaw0
+    # The contact flips to the -x wall: going back is no news, so across the other axis.
+    xy2, yaw2 = next_(xy1, yaw1, [-0.025, 0.0], 0.0)
+    np.testing.assert_allclose(xy2 - xy1, [0.0, s.insert_search_step])
+    # A central contact: turn, the way it twists A, then the other way; never further than
+    # one step from the aligned yaw.
+    xy3, yaw3 = next_(xy2, yaw2, [0.0, 0.0], -0.01)
+    np.testing.assert_allclose(xy3, xy2)
+    assert yaw3 == pytest.approx(yaw0 - s.insert_search_yaw)
+    xy4, yaw4 = next_(xy3, yaw3, [0.0, 0.0], -0.01)
+    assert yaw4 == pytest.approx(yaw0 + s.insert_search_yaw)
+    # Nothing left at this place: no candidate.
+    assert next_(xy4, yaw4, [0.0, 0.0], -0.01) is None
+
+
+def test_search_turns_first_when_the_contact_twists_a_hard() -> None:
+    s = settings()
+    actions = Actions(FakeWorld(s), s)
+    actions.memory.b = ObjectDetection(label=B, position=[0.6, -0.4, -0.16], yaw=0.0)
+    xy0, yaw0 = np.array([0.6, -0.4]), 0.2
+    twist = -1.5 * s.insert_search_twist_nm  # as a block turned +3 deg on B's studs reads
+    xy, yaw = actions._search_next(xy0, yaw0, yaw0, np.array([0.0, -0.012]), twist,
+                                   [(xy0, yaw0)])
+    np.testing.assert_allclose(xy, xy0)
+    assert yaw == pytest.approx(yaw0 - s.insert_search_yaw)
 
 
 async def test_press_that_never_meets_resistance_is_a_miss() -> None:

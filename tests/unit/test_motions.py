@@ -351,3 +351,13 @@ def test_contact_point_recovers_where_a_force_acts_including_its_lateral_part() 
     # Too little press force, or a bad reading: no answer.
     assert m.contact_point(np.array([0.0, 0.0, 0.5]), np.zeros(3), plane) is None
     assert m.contact_point(np.array([0.0, math.nan, 9.0]), np.zeros(3), plane) is None
+
+
+def test_mean_detection_takes_medians_and_averages_yaw_modulo_half_a_turn() -> None:
+    pos = np.array([[0.70, -0.30, -0.16], [0.702, -0.301, -0.16], [0.75, -0.30, -0.16]])
+    # 89 deg and -89 deg are 2 deg apart for a brick: their mean is 90, not 0.
+    pos_mean, yaw = m.mean_detection(pos, np.radians([89.0, -89.0, 90.0]))
+    np.testing.assert_allclose(pos_mean, [0.702, -0.30, -0.16])  # the stray 0.75 counts little
+    assert abs(math.remainder(yaw - math.pi / 2, math.pi)) < 1e-9
+    with pytest.raises(ValueError, match="at least one"):
+        m.mean_detection(np.zeros((0, 3)), np.zeros(0))
