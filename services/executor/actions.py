@@ -1132,11 +1132,11 @@ class Actions:
         """Where to press next (after a twist of insert_search_twist_nm or more: the turns
         first): a shift towards the touching rim, else across the other axis
         (a shift back to where A already stopped high says the error is not along the
-        first), else (a contact too central to tell, or every shift tried) A turned
-        insert_search_yaw from the aligned yaw ``yaw0``, first the way the contact twists it,
-        then the other way, then back to ``yaw0``; None when every candidate was tried.
-        (Turns never add up: the perceived yaw is off by a degree or so, the twist is a weak
-        hint.)"""
+        first), else (a contact too central to tell, or every shift tried) A turned by
+        insert_search_yaw the way the contact twists it (from where it is, so two turns the
+        same way add up, at most twice insert_search_yaw from the aligned ``yaw0``), then
+        one step either way from ``yaw0``, then ``yaw0``; None when every candidate was
+        tried."""
         s = self.s
 
         def new(c: tuple[np.ndarray, float]) -> bool:
@@ -1146,7 +1146,11 @@ class Actions:
 
         shifts = [(xy + step, yaw) for step in self._search_steps(lever)]
         first = math.copysign(s.insert_search_yaw, twist) if twist != 0 else s.insert_search_yaw
-        turns = [(xy.copy(), yaw0 + first), (xy.copy(), yaw0 - first), (xy.copy(), yaw0)]
+        turns = [(xy.copy(), yaw + first), (xy.copy(), yaw0 + first), (xy.copy(), yaw0 - first),
+                 (xy.copy(), yaw0)]
+        # At most two turns from the aligned yaw (the grasp can leave A a few degrees off).
+        turns = [c for c in turns if abs(math.remainder(c[1] - yaw0, math.tau))
+                 <= 2 * s.insert_search_yaw + 1e-9]
         # A strong twist: A is turned on B (the studs push it back), whatever the lever says.
         candidates = turns + shifts if abs(twist) >= s.insert_search_twist_nm else shifts + turns
         return next((c for c in candidates if new(c)), None)

@@ -386,15 +386,18 @@ def test_search_shifts_then_turns_within_bounds_and_never_repeats_a_place() -> N
     # The contact flips to the -x wall: going back is no news, so across the other axis.
     xy2, yaw2 = next_(xy1, yaw1, [-0.025, 0.0], 0.0)
     np.testing.assert_allclose(xy2 - xy1, [0.0, s.insert_search_step])
-    # A central contact: turn, the way it twists A, then the other way; never further than
-    # one step from the aligned yaw.
+    # A central contact: turn the way it twists A, again (two steps add up, no more), then
+    # one step the other way from the aligned yaw.
+    th = s.insert_search_yaw
     xy3, yaw3 = next_(xy2, yaw2, [0.0, 0.0], -0.01)
     np.testing.assert_allclose(xy3, xy2)
-    assert yaw3 == pytest.approx(yaw0 - s.insert_search_yaw)
+    assert yaw3 == pytest.approx(yaw0 - th)
     xy4, yaw4 = next_(xy3, yaw3, [0.0, 0.0], -0.01)
-    assert yaw4 == pytest.approx(yaw0 + s.insert_search_yaw)
+    assert yaw4 == pytest.approx(yaw0 - 2 * th)
+    xy5, yaw5 = next_(xy4, yaw4, [0.0, 0.0], -0.01)
+    assert yaw5 == pytest.approx(yaw0 + th)
     # Nothing left at this place: no candidate.
-    assert next_(xy4, yaw4, [0.0, 0.0], -0.01) is None
+    assert next_(xy5, yaw5, [0.0, 0.0], -0.01) is None
 
 
 def test_search_turns_first_when_the_contact_twists_a_hard() -> None:
