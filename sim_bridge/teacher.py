@@ -854,12 +854,6 @@ class Teacher:
                                self.starts[k - 1] + self.plan(k - 1).duration + cfg.pause_s)
         return self.starts[index]
 
-    def plan_all(self) -> None:
-        """Plan every demonstration now (the node does this off the event loop)."""
-        for k in range(self.demos):
-            self.plan(k)
-            self.demo_start(k)
-
     @property
     def end_time(self) -> float:
         """When the last demonstration is over (teacher seconds)."""
