@@ -235,6 +235,11 @@ class Publisher:
             in ("command", "event") else zenoh.CongestionControl.DROP,
         )
 
+    @property
+    def matched(self) -> bool:
+        """Some subscriber is reachable (Zenoh's matching status): a put now is delivered."""
+        return bool(self._pub.matching_status.matching)
+
     def put(self, msg: Message, *, restamp: bool = True) -> None:
         """Publish; ``restamp=False`` keeps the header as it is (replay)."""
         if self.type is not None and not isinstance(msg, self.type):

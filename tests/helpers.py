@@ -5,8 +5,11 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
+import time
 from collections.abc import AsyncIterator
 from pathlib import Path
+
+import zenoh
 
 from services.runtime import Node, free_port  # noqa: F401 - re-exported for tests
 
@@ -29,6 +32,7 @@ async def running(*nodes: Node, settle_s: float = 0.3) -> AsyncIterator[list[asy
                     break
                 await asyncio.sleep(0.01)
             assert node._state == "running", f"{node.name} did not start"
+        await _routes_up(nodes)
         await asyncio.sleep(settle_s)
         yield tasks
     finally:
@@ -38,6 +42,20 @@ async def running(*nodes: Node, settle_s: float = 0.3) -> AsyncIterator[list[asy
         for node, result in zip(nodes, done, strict=True):
             if isinstance(result, BaseException):
                 raise AssertionError(f"node {node.name} failed: {result!r}") from result
+
+
+async def _routes_up(nodes: tuple[Node, ...], timeout: float = 5.0) -> None:
+    """Wait until every publisher of these nodes whose key another of them subscribes to is
+    matched: a loaded machine can take longer than the settle time to set up routes, and a
+    test's first message would be lost. Gives up quietly after ``timeout`` (the test's own
+    assertions then say what is missing)."""
+    subs = [(n, zenoh.KeyExpr(str(d.key_expr))) for n in nodes for d in n._declared
+            if isinstance(d, zenoh.Subscriber)]
+    pubs = [p for n in nodes for p in n._publishers
+            if any(m is not n and k.intersects(zenoh.KeyExpr(p.key)) for m, k in subs)]
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not all(p.matched for p in pubs):
+        await asyncio.sleep(0.01)
 
 
 def shared_data() -> Path | None:
