@@ -10,6 +10,7 @@ payload, so a 300 KB frame is not copied again on decode. Both work with
 from __future__ import annotations
 
 import math
+import sys
 from typing import Any
 
 import msgspec
@@ -35,6 +36,14 @@ def nbytes(data: bytes | bytearray | memoryview) -> int:
     return data.nbytes if isinstance(data, memoryview) else len(data)
 
 
+# Float dtypes and their struct formats: a small float array's finiteness is checked by
+# summing a memoryview of it (any NaN or inf makes the sum non-finite), which costs a third
+# of numpy's call overhead below _SUM_CHECK_MAX items. Only where the host's byte order is
+# the wire's.
+_FLOAT_FORMATS = {"<f8": "d", "<f4": "f"} if sys.byteorder == "little" else {}
+_SUM_CHECK_MAX = 256
+
+
 class NDArray(msgspec.Struct, frozen=True):
     """A numeric array: raw little-endian bytes, shape and numpy dtype string."""
 
@@ -43,41 +52,68 @@ class NDArray(msgspec.Struct, frozen=True):
     dtype: str
 
     def __post_init__(self) -> None:
-        if self.dtype not in ALLOWED_DTYPES:
+        # Runs on every decode and every construction: plain Python, no numpy.
+        itemsize = _ITEMSIZE.get(self.dtype)
+        if itemsize is None:
             raise ValueError(f"dtype {self.dtype!r} is not allowed (allowed: {sorted(ALLOWED_DTYPES)})")
-        if len(self.shape) > MAX_NDIM:
-            raise ValueError(f"{len(self.shape)} dimensions exceed {MAX_NDIM}")
-        if any(n < 0 for n in self.shape):
-            raise ValueError(f"negative dimension in shape {self.shape}")
+        shape = self.shape
+        if len(shape) > MAX_NDIM:
+            raise ValueError(f"{len(shape)} dimensions exceed {MAX_NDIM}")
+        # Python ints: a hostile shape cannot overflow into a small, matching product.
+        expected = itemsize
+        for n in shape:
+            if n < 0:
+                raise ValueError(f"negative dimension in shape {shape}")
+            expected *= n
         size = nbytes(self.data)
         if size > MAX_ARRAY_BYTES:
             raise ValueError(f"array of {size} bytes exceeds {MAX_ARRAY_BYTES}")
-        # Python ints: a hostile shape cannot overflow into a small, matching product.
-        expected = math.prod(self.shape) * _ITEMSIZE[self.dtype]
         if expected != size:
-            raise ValueError(f"shape {self.shape} of {self.dtype} needs {expected} bytes, got {size}")
+            raise ValueError(f"shape {shape} of {self.dtype} needs {expected} bytes, got {size}")
 
     @classmethod
     def of(cls, array: Any, dtype: str | None = None) -> NDArray:
         """Wrap a numpy array (or anything array-like); ``dtype`` forces a wire type."""
-        a = np.asarray(array)
+        a = array if type(array) is np.ndarray else np.asarray(array)
         if dtype is not None:
             a = a.astype(np.dtype(dtype), copy=False)
-        a = np.ascontiguousarray(a.astype(a.dtype.newbyteorder("<"), copy=False))
-        return cls(data=a.tobytes(), shape=list(a.shape), dtype=a.dtype.str)
+        wire = a.dtype.str
+        if wire not in _ITEMSIZE:  # big-endian or native-order spelling: make it little-endian
+            a = a.astype(a.dtype.newbyteorder("<"), copy=False)
+            wire = a.dtype.str
+        # tobytes copies in C order whatever the array's layout.
+        return cls(data=a.tobytes(), shape=list(a.shape), dtype=wire)
 
     def numpy(self) -> np.ndarray:
         """A read-only numpy view of the bytes."""
-        return np.frombuffer(self.data, dtype=np.dtype(self.dtype)).reshape(self.shape)
+        return np.frombuffer(self.data, dtype=self.dtype).reshape(self.shape)
+
+    def all_finite(self) -> bool:
+        """True when no element is NaN or inf (integer arrays always are finite)."""
+        fmt = _FLOAT_FORMATS.get(self.dtype)
+        if fmt is None:
+            if self.dtype[1] != "f":
+                return True
+        elif nbytes(self.data) <= _SUM_CHECK_MAX * _ITEMSIZE[self.dtype]:
+            view = self.data if type(self.data) is memoryview else memoryview(self.data)
+            if math.isfinite(sum(view.cast("B").cast(fmt))):
+                return True
+            # Not finite: some element is NaN or inf, or finite ones overflowed the sum.
+        return bool(np.isfinite(self.numpy()).all())
 
     def expect(self, shape: tuple[int | None, ...], *, finite: bool = False, name: str = "array") -> None:
         """Raise ValueError unless the shape matches (None = any size) and, optionally, all finite."""
-        if len(shape) != len(self.shape) or any(
-            want is not None and want != got for want, got in zip(shape, self.shape, strict=True)
-        ):
+        got = self.shape
+        ok = len(shape) == len(got)
+        if ok:
+            for want, n in zip(shape, got, strict=True):
+                if want is not None and want != n:
+                    ok = False
+                    break
+        if not ok:
             want_s = "x".join("N" if s is None else str(s) for s in shape)
-            raise ValueError(f"{name} must have shape {want_s}, got {self.shape}")
-        if finite and self.dtype[1] == "f" and not np.all(np.isfinite(self.numpy())):
+            raise ValueError(f"{name} must have shape {want_s}, got {got}")
+        if finite and not self.all_finite():
             raise ValueError(f"{name} contains NaN or inf")
 
 

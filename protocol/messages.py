@@ -63,13 +63,19 @@ class SkeletonFrame(Message):
     def validate(self) -> None:
         self.positions.expect((N_JOINTS, 3), name="positions")
         self.states.expect((N_JOINTS,), name="states")
-        st = self.states.numpy()
-        if st.min(initial=0) < 0 or st.max(initial=0) > 2:
-            raise ValueError("states must be 0, 1 or 2")
-        pos = self.positions.numpy()
-        # A lost joint may carry NaN; a joint reported as seen must be a real point.
-        if not is_finite(pos[st > 0]):
-            raise ValueError("positions of tracked or inferred joints contain NaN or inf")
+        if self.states.dtype == "|u1":  # the usual case: the bytes are the values
+            if max(self.states.data, default=0) > 2:
+                raise ValueError("states must be 0, 1 or 2")
+        else:
+            st = self.states.numpy()
+            if st.min(initial=0) < 0 or st.max(initial=0) > 2:
+                raise ValueError("states must be 0, 1 or 2")
+        # A lost joint may carry NaN; a joint reported as seen must be a real point. Most
+        # frames are finite throughout, which is the cheap check.
+        if not self.positions.all_finite():
+            pos = self.positions.numpy()
+            if not is_finite(pos[self.states.numpy() > 0]):
+                raise ValueError("positions of tracked or inferred joints contain NaN or inf")
 
 
 class JointState(Message):

@@ -362,13 +362,14 @@ class Node:
         inbox: Inbox = LatestInbox() if delivery == "latest" else FifoInbox(maxsize)
         loop = self.loop
         via_inbox = handler is None or inspect.iscoroutinefunction(handler)
+        ticket: Callable[[str], int] | None = None
         if via_inbox:
-            deliver: Callable[[str, Message], None] = inbox.put
+            deliver: Callable[..., None] = inbox.put
         elif delivery == "fifo":
             def deliver(key: str, msg: Message) -> None:
                 self._call(handler, key, msg)
         else:
-            deliver = self._coalescing(handler)
+            deliver, ticket = self._coalescing(handler)
 
         types = self._types
         call_soon = loop.call_soon_threadsafe
@@ -391,7 +392,10 @@ class Node:
                 self.counters.bad_payload(key, str(err))
                 return
             with contextlib.suppress(RuntimeError):  # loop closed during shutdown
-                call_soon(deliver, key, msg)
+                if ticket is None:
+                    call_soon(deliver, key, msg)
+                else:
+                    call_soon(deliver, key, msg, ticket(key))
 
         self._declared.append(self.session.declare_subscriber(key_expr, on_sample))
         if handler is not None and via_inbox:
@@ -415,23 +419,26 @@ class Node:
             self.counters.last_error = f"handler for {key}: {err!r}"
             self.log.exception("handler for %s failed", key)
 
-    def _coalescing(self, handler: Handler) -> Callable[[str, Message], None]:
-        """Latest-value delivery to a plain handler: messages arriving while a call is
-        pending replace the pending one (per key)."""
-        pending: dict[str, Message] = {}
+    def _coalescing(self, handler: Handler) -> tuple[Callable[[str, Message, int], None],
+                                                     Callable[[str], int]]:
+        """Latest-value delivery to a plain handler: a message is skipped when a newer one on
+        its key is already on its way to the loop (without an extra loop turn to find out).
+        Returns the loop-side ``deliver(key, msg, ticket)`` and the Zenoh-side ``ticket(key)``,
+        taken before the hand-over: the message holding the key's newest ticket is the one
+        delivered, so the newest message of a burst always reaches the handler."""
+        newest: dict[str, int] = {}
+        tickets = itertools.count(1)  # next() is atomic under the GIL
 
-        def flush() -> None:
-            items = list(pending.items())
-            pending.clear()
-            for key, msg in items:
+        def ticket(key: str) -> int:
+            n = next(tickets)
+            newest[key] = n
+            return n
+
+        def deliver(key: str, msg: Message, n: int) -> None:
+            if newest.get(key) == n:
                 self._call(handler, key, msg)
 
-        def deliver(key: str, msg: Message) -> None:
-            if not pending:
-                self.loop.call_soon(flush)
-            pending[key] = msg
-
-        return deliver
+        return deliver, ticket
 
     def subscribe_raw(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:
         """Raw payloads, called on a Zenoh thread (for tools such as the recorder)."""

@@ -140,8 +140,11 @@ class BusRobot(RobotIO):
                 if self._count != self._consumed:
                     break
                 raise RobotFault(f"joint states lost (none for {self.settings.state_timeout_s:g} s)")
+            # asyncio.timeout, not wait_for: wait_for (3.11) wraps the wait in a new task, an
+            # extra loop turn per joint state on the follow path.
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._arrived.wait(), remaining)
+                async with asyncio.timeout(remaining):
+                    await self._arrived.wait()
         self._consumed = self._count
 
     def write_joints(self, q: np.ndarray) -> None:

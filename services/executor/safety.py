@@ -25,12 +25,33 @@ N_JOINTS = 7
 
 
 def _frozen(a: np.ndarray | None) -> np.ndarray | None:
-    """A read-only float copy, so immutable records really are immutable."""
+    """A read-only float copy, so immutable records really are immutable (an array that
+    already is one, read-only and owning its memory, is kept: the state is rebuilt on every
+    joint state and every command)."""
     if a is None:
         return None
+    if (type(a) is np.ndarray and a.dtype == np.float64 and not a.flags.writeable
+            and a.flags.owndata):
+        return a
     out = np.array(a, dtype=float, copy=True)
     out.flags.writeable = False
     return out
+
+
+def _all_finite(q: np.ndarray) -> bool:
+    """No NaN or inf in a float array. The dot product is finite exactly when every value
+    is, barring overflow of huge values, which the exact check then sorts out; one numpy
+    call instead of two on these 7-element arrays."""
+    return math.isfinite(q.dot(q)) or bool(np.isfinite(q).all())
+
+
+def _clip(q: np.ndarray, lower: np.ndarray | float, upper: np.ndarray | float) -> np.ndarray:
+    """np.clip without its Python-level wrapper (NaN stays NaN, as there)."""
+    return np.minimum(np.maximum(q, lower), upper)
+
+
+def _changed(out: np.ndarray, q: np.ndarray) -> np.ndarray:
+    return np.not_equal(out, q)
 
 
 @dataclass(frozen=True)
@@ -144,9 +165,9 @@ _DEFAULT_LIMITS = SafetyLimits()
 def refuse_non_finite(q: np.ndarray, names: tuple[str, ...] = JOINT_SUFFIXES) -> str | None:
     """A refusal naming the non-finite (NaN/inf) joints of ``q``, or None if all are finite."""
     q = np.asarray(q, dtype=float)
-    bad = ~np.isfinite(q)
-    if not bad.any():
+    if _all_finite(q):
         return None
+    bad = ~np.isfinite(q)
     joints = ", ".join(f"{names[i]}={q[i]}" for i in np.flatnonzero(bad))
     return f"refused: non-finite target ({joints})"
 
@@ -155,8 +176,8 @@ def clamp_to_limits(q: np.ndarray, lower: np.ndarray = LOWER,
                     upper: np.ndarray = UPPER) -> tuple[np.ndarray, np.ndarray]:
     """``q`` clipped into [lower, upper] and the mask of joints that were clipped."""
     q = np.asarray(q, dtype=float)
-    out = np.clip(q, lower, upper)
-    return out, out != q
+    out = _clip(q, lower, upper)
+    return out, _changed(out, q)
 
 
 def limit_velocity(q_target: np.ndarray, q_prev_sent: np.ndarray, dt: float,
@@ -167,8 +188,8 @@ def limit_velocity(q_target: np.ndarray, q_prev_sent: np.ndarray, dt: float,
     q_prev = np.asarray(q_prev_sent, dtype=float)
     dt = dt if math.isfinite(dt) and dt > 0 else 0.0
     reach = np.asarray(max_speed, dtype=float) * dt
-    out = np.clip(q_target, q_prev - reach, q_prev + reach)
-    return out, out != q_target
+    out = _clip(q_target, q_prev - reach, q_prev + reach)
+    return out, _changed(out, q_target)
 
 
 def limit_step(q_target: np.ndarray, q_current: np.ndarray,
@@ -177,8 +198,8 @@ def limit_step(q_target: np.ndarray, q_current: np.ndarray,
     the mask of joints that were limited."""
     q_target = np.asarray(q_target, dtype=float)
     q_cur = np.asarray(q_current, dtype=float)
-    out = np.clip(q_target, q_cur - max_step, q_cur + max_step)
-    return out, out != q_target
+    out = _clip(q_target, q_cur - max_step, q_cur + max_step)
+    return out, _changed(out, q_target)
 
 
 def needs_catch_up(q_target: np.ndarray, q_measured: np.ndarray | None, engage: float) -> bool:
@@ -207,7 +228,7 @@ def deadman(last_target_stamp: float | None, now: float,
 
 
 def _finite_or_none(q: np.ndarray | None) -> np.ndarray | None:
-    return q if q is not None and np.isfinite(q).all() else None
+    return q if q is not None and _all_finite(q) else None
 
 
 def _recent_sent(state: SafetyState, now: float, limits: SafetyLimits) -> np.ndarray | None:
@@ -230,7 +251,7 @@ def _hold(state: SafetyState, limits: SafetyLimits, reasons: list[str], now: flo
         return SafeCommand(None, np.ones(N_JOINTS, bool), reasons, True)
     # Clamped as well: a measured position past a limit (or limits narrowed since the last
     # command) must not make the hold itself an out-of-limits command.
-    return SafeCommand(_frozen(np.clip(ref, limits.lower, limits.upper)),
+    return SafeCommand(_frozen(_clip(ref, limits.lower, limits.upper)),
                        np.ones(N_JOINTS, bool), reasons, True)
 
 
@@ -286,13 +307,13 @@ def make_safe_command(target: np.ndarray | None, state: SafetyState, now: float,
     reasons: list[str] = []
     # 3. position limits
     out, m_pos = clamp_to_limits(q, lim.lower, lim.upper)
-    if m_pos.any():
+    if np.count_nonzero(m_pos):
         reasons.append(f"clamped to position limits: {_names(m_pos, names)}")
     # 4. step limit against the measured position
     meas = _finite_or_none(state.measured)
     if meas is not None:
         out, m_step = limit_step(out, meas, lim.max_step)
-        if m_step.any():
+        if np.count_nonzero(m_step):
             reasons.append(f"step limited to {lim.max_step:.3f} rad from measured: "
                            f"{_names(m_step, names)}")
     # 5. velocity limit against the last sent command
@@ -300,13 +321,13 @@ def make_safe_command(target: np.ndarray | None, state: SafetyState, now: float,
     if prev is not None and state.last_sent_stamp is not None:
         dt = min(now - state.last_sent_stamp, lim.deadman_timeout)
     elif meas is not None:
-        prev, dt = np.clip(meas, lim.lower, lim.upper), lim.nominal_dt
+        prev, dt = _clip(meas, lim.lower, lim.upper), lim.nominal_dt
     else:
         prev = None
         dt = 0.0
     if prev is not None:
         out, m_vel = limit_velocity(out, prev, dt, lim.speed * speed_fraction)
-        if m_vel.any():
+        if np.count_nonzero(m_vel):
             slow = f", {speed_fraction:g} of the speed limit" if speed_fraction < 1.0 else ""
             reasons.append(f"velocity limited (dt {dt:.4f} s{slow}): {_names(m_vel, names)}")
     else:
@@ -315,12 +336,13 @@ def make_safe_command(target: np.ndarray | None, state: SafetyState, now: float,
         return _hold(state, lim, ["hold: no joint state yet, cannot rate-limit"], now)
     # 6. position limits again
     out, m_pos2 = clamp_to_limits(out, lim.lower, lim.upper)
-    if (m_pos2 & ~m_pos).any():
+    if np.count_nonzero(m_pos2) and np.count_nonzero(m_pos2 & ~m_pos):
         reasons.append(f"clamped to position limits: {_names(m_pos2 & ~m_pos, names)}")
     # 7. last line of defence
-    if not np.isfinite(out).all():
+    if not _all_finite(out):
         return _hold(state, lim, ["hold: internal error, non-finite output"], now)
-    return SafeCommand(_frozen(out), out != q, reasons, False)
+    out.flags.writeable = False  # a fresh array nothing else refers to: frozen in place
+    return SafeCommand(out, _changed(out, q), reasons, False)
 
 
 __all__ = [

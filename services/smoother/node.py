@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,9 +50,12 @@ class SmootherNode(Node):
         smoothed = self.filter.update(frame.header.stamp_ns * 1e-9, frame.positions.numpy(), states)
         if self.config.forecast_steps:
             smoothed = self.filter.forecast(self.config.forecast_steps)
-        # A joint never measured stays NaN and is published as not tracked.
-        seen = np.all(np.isfinite(smoothed), axis=1)
-        out_states = np.where(seen, states, 0).astype(np.uint8)
+        flat = smoothed.reshape(-1)
+        if math.isfinite(flat.dot(flat)):  # every joint has an estimate: states pass through
+            out_states = frame.states
+        else:  # a joint never measured stays NaN and is published as not tracked
+            seen = np.isfinite(smoothed).all(axis=1)
+            out_states = NDArray.of(np.where(seen, states, 0).astype(np.uint8))
         self.out.put(SkeletonFrame(
             header=Header(stamp_ns=frame.header.stamp_ns, frame_id=frame.header.frame_id),
-            positions=NDArray.of(smoothed), states=NDArray.of(out_states), body_id=frame.body_id))
+            positions=NDArray.of(smoothed), states=out_states, body_id=frame.body_id))

@@ -227,3 +227,31 @@ async def test_publisher_is_safe_from_several_threads(bus) -> None:
     assert sorted(listener.skills) == sorted(f"{t}-{i}-" + "x" * (i * 40)
                                              for t in range(4) for i in range(25))
     assert talker.counters.msgs_out[talker.keys.task_cmd] == 100
+
+
+class LatestHandlerListener(Node):
+    kind = "latest_listener"
+    inputs = ("skeleton_raw",)
+
+    async def setup(self) -> None:
+        self.seen: list[float] = []
+        self.subscribe(self.keys.skeleton_raw,
+                       lambda k, msg: self.seen.append(float(msg.positions.numpy()[0, 0])))
+
+
+async def test_latest_value_handler_gets_the_newest_of_a_burst(bus) -> None:
+    """A plain handler with latest-value delivery: frames that arrive while the loop is busy
+    collapse into one call, with the newest frame; each frame after that is delivered."""
+    listener, talker = LatestHandlerListener(bus=bus), Talker(bus=bus)
+    async with running(listener, talker):
+        talker.skel.put(_skeleton(-1.0))
+        assert await _until(lambda: listener.seen == [-1.0])
+        time.sleep(0.3)  # blocks the loop (both nodes share it) while the burst goes out
+        for x in range(10):
+            talker.skel.put(_skeleton(float(x)))
+        time.sleep(0.3)  # the burst is decoded and queued on the Zenoh threads meanwhile
+        assert await _until(lambda: listener.seen[-1:] == [9.0])
+        await asyncio.sleep(0.1)
+        assert listener.seen == [-1.0, 9.0]
+        talker.skel.put(_skeleton(42.0))
+        assert await _until(lambda: listener.seen == [-1.0, 9.0, 42.0])
