@@ -94,7 +94,7 @@ class SimBridgeConfig(NodeConfig):
     video_width: int = 480  # video size (px)
     video_height: int = 360
     layout: str = "default"  # where the blocks may be placed: default, or eval (lfd eval's wider ranges)
-    sensor_noise: bool = False  # add camera RGB and depth noise (sim.SensorNoise); the published joints and wrist F/T stay clean for now
+    sensor_noise: bool = False  # sim.SensorNoise on camera RGB and depth, joint angles and wrist F/T
     controller_lead_s: float = 0.05  # faster than real time: sim s the physics may run ahead of the newest streamed joint command's stamp (0 = never wait)
     controller_wait_s: float = 0.5  # wall s to wait for that command before running on (the controller paused); below the executor's 1 s joint-state timeout
 

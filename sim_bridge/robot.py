@@ -27,6 +27,9 @@ import numpy as np
 from protocol import baxter
 from sim_bridge import cameras
 
+# The joint state lists both arms' joints first, then the fingers; noise goes on the arms'.
+N_ARM_JOINTS = len(baxter.ARMS) * len(baxter.JOINT_SUFFIXES)
+
 if TYPE_CHECKING:
     from sim_bridge.sim import Simulator
 
@@ -174,7 +177,7 @@ class MujocoRobot(RobotInterface):
         self.scene = scene
         self.seed = seed
         self.layout = layout  # sim_bridge.sim.LAYOUTS: where reset() may put the blocks
-        self.sensor_noise = sensor_noise  # camera frames read with noise (read_joints/read_endpoints: not yet)
+        self.sensor_noise = sensor_noise  # sim.SensorNoise on cameras, joint angles and wrist F/T
         self.sim: Simulator | None = None
 
     # ------------------------------------------------------------------ lifecycle
@@ -218,15 +221,22 @@ class MujocoRobot(RobotInterface):
         self._tare_from_sim()
 
     def _tare_from_sim(self) -> None:
-        """Take the simulator's tare: our untared reading minus its tared one, per arm."""
-        assert self.sim is not None
+        """Take the simulator's tare: our untared reading minus its tared one, per arm (both
+        read without noise: a tare is taken once, so a noisy one would bias every reading)."""
+        sim = self.sim
+        assert sim is not None
         self._tare = [[0.0] * 6 for _ in self.arms]
-        ours = self.read_endpoints()
-        tares = []
-        for arm in self.arms:
-            w = self.sim.wrist_wrench(arm, "hand")
-            got = ours[arm].force_hand + ours[arm].torque_hand
-            tares.append([float(g - v) for g, v in zip(got, [*w.force, *w.torque], strict=True)])
+        noise, sim.noise = sim.noise, None
+        try:
+            ours = self.read_endpoints()
+            tares = []
+            for arm in self.arms:
+                w = sim.wrist_wrench(arm, "hand")
+                got = ours[arm].force_hand + ours[arm].torque_hand
+                tares.append([float(g - v) for g, v in zip(got, [*w.force, *w.torque],
+                                                             strict=True)])
+        finally:
+            sim.noise = noise
         self._tare = tares
 
     def disconnect(self) -> None:
@@ -251,11 +261,14 @@ class MujocoRobot(RobotInterface):
     # ------------------------------------------------------------------ state
     def read_joints(self) -> JointReading:
         # Simulator.joint_state's formula (effort = servo + gravity compensation torque).
-        self._s()
+        sim = self._s()
         i = self._didx
+        q = self._qpos[self._qidx]  # a new array (fancy index): noise may go in place
+        noise = sim.noise
+        if noise is not None and noise.joint_std > 0:
+            q[:N_ARM_JOINTS] += noise.joint_std * sim.noise_draw(N_ARM_JOINTS)
         # Add over all dofs, then gather: one fancy index instead of two.
-        return JointReading(self._names, self._qpos[self._qidx], self._qvel[i],
-                            (self._qfrc_act + self._qfrc_grav)[i])
+        return JointReading(self._names, q, self._qvel[i], (self._qfrc_act + self._qfrc_grav)[i])
 
     def read_endpoints(self) -> dict[str, EndpointReading]:
         """Both arms, in plain floats: on 3-vectors a numpy call costs more than the maths
@@ -263,7 +276,13 @@ class MujocoRobot(RobotInterface):
         F = -F_s - R^T m g, T = -T_s - R^T (c x m g), minus the tare, with R the F/T site's
         rotation and c the gripper subtree's centre of mass about the site; base-frame values
         are R0^T R times those (R0: the torso in the world)."""
-        self._s()
+        sim = self._s()
+        # White F/T noise as Simulator.wrist_wrench adds it: on the hand-frame wrench, which
+        # the base-frame one is rotated from.
+        noise = sim.noise
+        wrench_noise = None if noise is None else (
+            sim.noise_draw(6 * len(self.arms)).reshape(-1, 2, 3)
+            * [[noise.force_std], [noise.torque_std]]).tolist()
         # One tolist per small array (a numpy call costs ~1 us, a list index ~30 ns); of
         # subtree_com (every body) only the two hands' rows: a float object costs ~20 ns.
         sd, xmat = self._sensordata.tolist(), self._site_xmat.tolist()
@@ -271,8 +290,8 @@ class MujocoRobot(RobotInterface):
         r0t, r0_identity = self._r0t, self._r0_identity
         p0x, p0y, p0z = self._p0
         out = {}
-        for arm, (fa, ta, sid, hid, bid, (wx, wy, wz), fingers), tare in zip(
-                self.arms, self._arm_ids, self._tare, strict=True):
+        for k, (arm, (fa, ta, sid, hid, bid, (wx, wy, wz), fingers), tare) in enumerate(zip(
+                self.arms, self._arm_ids, self._tare, strict=True)):
             fsx, fsy, fsz = sd[fa:fa + 3]
             tsx, tsy, tsz = sd[ta:ta + 3]
             r = xmat[sid]
@@ -286,6 +305,10 @@ class MujocoRobot(RobotInterface):
             th = [-tsx - (r[0] * mx + r[3] * my + r[6] * mz) - tare[3],
                   -tsy - (r[1] * mx + r[4] * my + r[7] * mz) - tare[4],
                   -tsz - (r[2] * mx + r[5] * my + r[8] * mz) - tare[5]]
+            if wrench_noise is not None:
+                (nfx, nfy, nfz), (ntx, nty, ntz) = wrench_noise[k]
+                fh = [fh[0] + nfx, fh[1] + nfy, fh[2] + nfz]
+                th = [th[0] + ntx, th[1] + nty, th[2] + ntz]
             hx, hy, hz = xpos[hid]
             rh = xmat[hid]
             gap = PAD_GAP_CLOSED + qpos[fingers[0]] + qpos[fingers[1]]  # 8 mm + both fingers

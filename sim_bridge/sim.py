@@ -750,6 +750,11 @@ class Simulator:
             z = (z + sigma * rng.standard_normal(z.shape, dtype=np.float32)).astype(np.float32)
         return rgb, z
 
+    def noise_draw(self, n: int) -> np.ndarray:
+        """``n`` standard normal samples from the sensor-noise generator (seeded with the
+        noise), for readers outside this class that add the same noise."""
+        return self._noise_rng.standard_normal(n)
+
     def set_sensor_noise(self, noise: SensorNoise | None, seed: int | None = None) -> None:
         """Turn sensor noise on (``noise``) or off (None); ``seed`` restarts its generator."""
         self.noise = noise

@@ -287,3 +287,35 @@ def test_mujoco_robot_agrees_with_simulator() -> None:
             np.testing.assert_allclose(truth[name][1], pose.quaternion, atol=1e-12)
     finally:
         robot.disconnect()
+
+
+def test_mujoco_robot_sensor_noise_on_joints_and_wrench() -> None:
+    """With sensor noise on, the bridge's joint angles and wrist wrench scatter around the
+    clean values with SensorNoise's standard deviations (the tare stays clean); off, they
+    are exact."""
+    from sim_bridge.sim import SensorNoise
+
+    noisy, clean = MujocoRobot("assembly", seed=3, sensor_noise=True), MujocoRobot("assembly")
+    noisy.connect()
+    clean.connect()
+    try:
+        nz = SensorNoise()
+        np.testing.assert_allclose(noisy._tare, clean._tare, atol=1e-9)
+        dq, dw = [], []
+        for _ in range(300):  # at rest: the clean readings do not change
+            dq.append(noisy.read_joints().positions - clean.read_joints().positions)
+            for arm in baxter.ARMS:
+                a, b = noisy.read_endpoints()[arm], clean.read_endpoints()[arm]
+                dw.append(np.r_[a.force_hand, a.torque_hand] - np.r_[b.force_hand, b.torque_hand])
+                # The base-frame wrench is the hand-frame one rotated: same norm.
+                assert np.linalg.norm(a.force) == pytest.approx(np.linalg.norm(a.force_hand))
+        dq, dw = np.array(dq), np.array(dw)
+        n_arm = 2 * len(baxter.JOINT_SUFFIXES)
+        assert np.std(dq[:, :n_arm]) == pytest.approx(nz.joint_std, rel=0.1)
+        assert np.all(dq[:, n_arm:] == 0)  # fingers: clean
+        assert np.std(dw[:, :3]) == pytest.approx(nz.force_std, rel=0.1)
+        assert np.std(dw[:, 3:]) == pytest.approx(nz.torque_std, rel=0.1)
+        assert abs(np.mean(dw[:, :3])) < 0.05
+    finally:
+        noisy.disconnect()
+        clean.disconnect()

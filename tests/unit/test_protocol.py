@@ -312,3 +312,35 @@ def test_is_finite_fast_path_agrees_with_numpy(values) -> None:
     from protocol.arrays import is_finite
 
     assert is_finite(values) == bool(np.all(np.isfinite(np.asarray(values, dtype=float))))
+
+
+@pytest.mark.parametrize("dtype", ["<f8", "<f4", ">f8", "<i4", "|u1"])
+@pytest.mark.parametrize("size", [1, 7, 75, 256, 257, 5000])
+@pytest.mark.parametrize("bad", [None, math.nan, math.inf, -math.inf, "huge"])
+def test_all_finite_agrees_with_numpy(dtype: str, size: int, bad) -> None:
+    """The summing fast path (small float arrays) and numpy's exact check (large ones, or a
+    sum that overflowed) give numpy's answer, decoded or built."""
+    a = np.linspace(-1.0, 1.0, size)
+    if dtype[1] == "f":
+        if bad == "huge":  # finite values whose sum overflows: must still count as finite
+            a[:] = np.finfo(np.dtype(dtype)).max
+        elif bad is not None:
+            a[size // 2] = bad
+    a = a.astype(dtype)
+    arr = NDArray.of(a)
+    want = bool(np.isfinite(a).all())
+    assert arr.all_finite() is want
+    view = msgspec.msgpack.decode(msgspec.msgpack.encode(arr), type=NDArray)
+    assert isinstance(view.data, memoryview) and view.all_finite() is want
+
+
+def test_skeleton_states_checked_whatever_their_dtype() -> None:
+    pos = NDArray.of(np.zeros((25, 3)))
+    for dtype in (np.uint8, np.int32):
+        states = np.full(25, 2, dtype)
+        m.SkeletonFrame(positions=pos, states=NDArray.of(states))
+        states[4] = 3
+        with pytest.raises(ValueError, match="states must be 0, 1 or 2"):
+            m.SkeletonFrame(positions=pos, states=NDArray.of(states))
+    with pytest.raises(ValueError, match="states must be 0, 1 or 2"):
+        m.SkeletonFrame(positions=pos, states=NDArray.of(np.full(25, -1, np.int8)))
