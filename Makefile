@@ -29,6 +29,7 @@ bench: $(VENV)/.installed
 	-$(BIN)/python bench/sim_rtf.py
 	-$(BIN)/python bench/ik_speed.py
 	-$(BIN)/python bench/teach_latency.py
+	-$(BIN)/python bench/hop_breakdown.py
 
 # The long soak (tests/reliability/test_soak.py): 20 min of teach/learn cycles under `lfd up`;
 # memory growth per node and command delivery. `make soak LFD_SOAK_S=300` for a shorter one.
