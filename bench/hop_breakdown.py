@@ -30,7 +30,6 @@ import asyncio
 import json
 import os
 import random
-import signal
 import subprocess
 import sys
 import threading
@@ -161,13 +160,7 @@ def main() -> int:
     finally:
         for entity in held:
             entity.undeclare()
-        for p in procs:
-            p.send_signal(signal.SIGINT if p is procs[0] else signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        tl.stop_relays(procs)  # SIGTERM: the node writes its stamps as it stops
         session.close()
     node_stamps = json.loads(stamps_file.read_text())
     stamps_file.unlink()

@@ -50,10 +50,6 @@ def _clip(q: np.ndarray, lower: np.ndarray | float, upper: np.ndarray | float) -
     return np.minimum(np.maximum(q, lower), upper)
 
 
-def _changed(out: np.ndarray, q: np.ndarray) -> np.ndarray:
-    return np.not_equal(out, q)
-
-
 @dataclass(frozen=True)
 class SafetyLimits:
     """What the executor may send. Defaults are Baxter's own limits (protocol.baxter)."""
@@ -177,7 +173,7 @@ def clamp_to_limits(q: np.ndarray, lower: np.ndarray = LOWER,
     """``q`` clipped into [lower, upper] and the mask of joints that were clipped."""
     q = np.asarray(q, dtype=float)
     out = _clip(q, lower, upper)
-    return out, _changed(out, q)
+    return out, out != q
 
 
 def limit_velocity(q_target: np.ndarray, q_prev_sent: np.ndarray, dt: float,
@@ -189,7 +185,7 @@ def limit_velocity(q_target: np.ndarray, q_prev_sent: np.ndarray, dt: float,
     dt = dt if math.isfinite(dt) and dt > 0 else 0.0
     reach = np.asarray(max_speed, dtype=float) * dt
     out = _clip(q_target, q_prev - reach, q_prev + reach)
-    return out, _changed(out, q_target)
+    return out, out != q_target
 
 
 def limit_step(q_target: np.ndarray, q_current: np.ndarray,
@@ -199,7 +195,7 @@ def limit_step(q_target: np.ndarray, q_current: np.ndarray,
     q_target = np.asarray(q_target, dtype=float)
     q_cur = np.asarray(q_current, dtype=float)
     out = _clip(q_target, q_cur - max_step, q_cur + max_step)
-    return out, _changed(out, q_target)
+    return out, out != q_target
 
 
 def needs_catch_up(q_target: np.ndarray, q_measured: np.ndarray | None, engage: float) -> bool:
@@ -342,7 +338,7 @@ def make_safe_command(target: np.ndarray | None, state: SafetyState, now: float,
     if not _all_finite(out):
         return _hold(state, lim, ["hold: internal error, non-finite output"], now)
     out.flags.writeable = False  # a fresh array nothing else refers to: frozen in place
-    return SafeCommand(out, _changed(out, q), reasons, False)
+    return SafeCommand(out, out != q, reasons, False)
 
 
 __all__ = [
