@@ -266,7 +266,7 @@ def tracking_summary(nodes: dict[str, Node]) -> str:
     teacher = getattr(nodes.get("teacher"), "teacher", None)
     if teacher is None or not teacher.feedback_log:
         return "robot tracking: no endpoint feedback received"
-    t, e = np.array(teacher.feedback_log).T
+    t, e = teacher.feedback_log.arrays()
     during = np.array([teacher.active(float(x))[0] >= 0 for x in t])
     if not during.any():
         return "robot tracking: no feedback during the demonstrations"

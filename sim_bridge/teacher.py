@@ -50,9 +50,9 @@ Times are teacher seconds from the start of the run; the node adds the clock's o
 
 from __future__ import annotations
 
+import bisect
 import math
 import threading
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -509,6 +509,33 @@ class DemoPlan:
         return self.segment_at(t).phase
 
 
+class FeedbackLog:
+    """The last ``capacity`` (t, error) pairs in preallocated arrays: a teacher looping for
+    hours keeps the same memory (a deque of tuples grew by about 10 MB per 20 minutes)."""
+
+    def __init__(self, capacity: int) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity must be >= 1, got {capacity}")
+        self._data = np.full((capacity, 2), np.nan)  # written now, so its pages count from the start
+        self._n = 0  # pairs ever appended
+
+    def append(self, t: float, error: float) -> None:
+        self._data[self._n % len(self._data)] = (t, error)
+        self._n += 1
+
+    def __len__(self) -> int:
+        return min(self._n, len(self._data))
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(t, error) of the pairs kept, oldest first (copies)."""
+        cap = len(self._data)
+        if self._n <= cap:
+            kept = self._data[: self._n]
+        else:
+            kept = np.roll(self._data, -(self._n % cap), axis=0)
+        return kept[:, 0].copy(), kept[:, 1].copy()
+
+
 @dataclass
 class DemoTruth:
     """What really happened in one demonstration (teacher seconds)."""
@@ -602,7 +629,10 @@ class Teacher:
         self.lead_in = self._plan_lead_in()
 
         self.noise = _KinectNoise(cfg, np.random.default_rng([cfg.seed, 1]))
-        self.plans: list[DemoPlan] = []
+        # Plans of the demonstrations around the one in progress (older ones are dropped, so
+        # a teacher looping for hours stays the same size) and every planned one's duration.
+        self._plans: dict[int, DemoPlan] = {}
+        self._durations: list[float] = []
         # The node plans the next demonstration in a worker thread while this one plays.
         self._plan_lock = threading.Lock()
         self.starts: list[float] = []
@@ -621,8 +651,8 @@ class Teacher:
         self._last_phase: Phase = "idle"
         self._last_demo = -1
         self._fb_t = -math.inf
-        # (t, |intended - measured|) per endpoint message; bounded (about 30 min at 100 Hz).
-        self.feedback_log: deque[tuple[float, float]] = deque(maxlen=200_000)
+        # (t, |intended - measured|) per endpoint message, the last 10 min at 100 Hz.
+        self.feedback_log = FeedbackLog(60_000)
         # The person's block.
         self._block = np.full(3, np.nan)
         self._block_rel = np.zeros(3)
@@ -756,12 +786,38 @@ class Teacher:
         return [hold, move]
 
     def plan(self, index: int) -> DemoPlan:
-        """Plan demonstration ``index`` (deterministic in the seed and the index); safe to
-        call from a worker thread while the frames are stepped."""
+        """Plan demonstration ``index`` and those before it not yet planned (deterministic in
+        the seed and the index: one dropped by ``forget_before`` is planned again the same);
+        safe to call from a worker thread while the frames are stepped."""
+        if not 0 <= index < self.demos:
+            raise IndexError(f"demonstration {index} out of range (the teacher gives {self.demos})")
         with self._plan_lock:
-            while len(self.plans) <= index:
-                self.plans.append(self._plan(len(self.plans)))
-            return self.plans[index]
+            while len(self._durations) <= index:
+                k = len(self._durations)
+                self._plans[k] = self._plan(k)
+                self._durations.append(self._plans[k].duration)
+            if index not in self._plans:
+                self._plans[index] = self._plan(index)
+            return self._plans[index]
+
+    @property
+    def planned(self) -> int:
+        """How many demonstrations have been planned so far."""
+        return len(self._durations)
+
+    def duration(self, index: int) -> float:
+        """Length (s) of demonstration ``index`` (planning it if need be)."""
+        if index < len(self._durations):
+            return self._durations[index]
+        return self.plan(index).duration
+
+    def forget_before(self, index: int) -> None:
+        """Drop the plans of demonstrations before ``index`` (their durations stay). Takes no
+        lock, so the event loop never waits here for a plan being made in a worker thread:
+        ``list`` of a dict and ``pop`` are each atomic."""
+        for k in list(self._plans):
+            if k < index:
+                self._plans.pop(k, None)
 
     def _plan(self, index: int) -> DemoPlan:
         cfg = self.config
@@ -842,7 +898,8 @@ class Teacher:
                          "place_dy": p_off[1]}, flex)
         times = np.arange(0.0, t + HAND_TABLE_DT, HAND_TABLE_DT)
         q_all = np.stack([np.concatenate([plan.q_at(x), self.wrist]) for x in times])
-        plan.hand_table = ik.fk_hand(self.arm, q_all)[:, :3, 3]
+        # A copy: the slice is a view that would keep all (N, 4, 4) hand poses alive.
+        plan.hand_table = ik.fk_hand(self.arm, q_all)[:, :3, 3].copy()
         return plan
 
     def demo_start(self, index: int) -> float:
@@ -851,7 +908,7 @@ class Teacher:
         while len(self.starts) <= index:
             k = len(self.starts)
             self.starts.append(cfg.lead_in_s if k == 0 else
-                               self.starts[k - 1] + self.plan(k - 1).duration + cfg.pause_s)
+                               self.starts[k - 1] + self.duration(k - 1) + cfg.pause_s)
         return self.starts[index]
 
     @property
@@ -859,16 +916,20 @@ class Teacher:
         """When the last demonstration is over (teacher seconds)."""
         if self.demos == 0:
             return 0.0
-        return self.demo_start(self.demos - 1) + self.plan(self.demos - 1).duration
+        return self.demo_start(self.demos - 1) + self.duration(self.demos - 1)
 
     def active(self, t: float) -> tuple[int, float]:
         """(demo index, time within it) at teacher time ``t``, or (-1, 0) between demos."""
-        for k in range(self.demos):
-            start = self.demo_start(k)
-            if t < start:
-                return -1, 0.0
-            if t < start + self.plan(k).duration:
-                return k, t - start
+        if self.demos == 0 or t < self.demo_start(0):
+            return -1, 0.0
+        # Starts are known up to the first one after t (which needs only the durations of
+        # the demonstrations up to t's); then a bisection, not a walk over every demo.
+        while len(self.starts) < self.demos and self.starts[-1] <= t:
+            self.demo_start(len(self.starts))
+        k = bisect.bisect_right(self.starts, t) - 1
+        start = self.starts[k]
+        if t < start + self.duration(k):
+            return k, t - start
         return -1, 0.0
 
     def intended(self, t: float) -> tuple[np.ndarray, Phase, int]:
@@ -951,7 +1012,7 @@ class Teacher:
         here = self.intended_hand(t)
         err = here - p
         dist = float(np.linalg.norm(err))
-        self.feedback_log.append((t, dist))
+        self.feedback_log.append(t, dist)
         if not cfg.closed_loop or dist > cfg.max_feedback_error or t < self.lead_in[-1].t1:
             return dist
         dt = min(max(t - self._fb_t, 0.0), 0.1) if math.isfinite(self._fb_t) else 0.0
@@ -1008,6 +1069,8 @@ class Teacher:
         tau = t + self._lead
 
         q_plan, phase, demo = self.intended(tau)
+        if demo >= 1 and demo != self._last_demo:
+            self.forget_before(demo - 1)  # kept: this one and the one before (lagging feedback)
         q_cmd = np.clip(q_plan + self.correction(t), self.lo, self.hi)
         true_base = self.skeleton(q_cmd)
         hand = true_base[self.hand_joint]

@@ -157,7 +157,7 @@ class TeacherNode(Node):
             started = max(started, frame.demo)
             if ahead is not None and ahead.done():
                 ahead.result()  # a planning error surfaces here, not as a lost exception
-            planned = len(self.teacher.plans)
+            planned = self.teacher.planned
             if planned < demos and planned <= started + 1 and (ahead is None or ahead.done()):
                 ahead = asyncio.ensure_future(asyncio.to_thread(self.teacher.plan, planned))
 

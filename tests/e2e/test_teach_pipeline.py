@@ -83,7 +83,7 @@ async def test_teaching_session_is_segmented_and_followed(bus) -> None:
         assert ends[k].reason == "placed"
 
     # The robot follows: hand vs the teacher's intended path, during the demonstrations.
-    t, err = np.array(teacher_node.teacher.feedback_log).T
+    t, err = teacher_node.teacher.feedback_log.arrays()
     during = np.array([teacher_node.teacher.active(float(x))[0] >= 0 for x in t])
     err = err[during]
     rms, p95 = math.sqrt(float(np.mean(err**2))), float(np.percentile(err, 95))
@@ -131,7 +131,7 @@ async def test_teacher_node_paces_and_stamps_by_the_sim_clock(bus) -> None:
     t0 = 5_000_000_000
     async with running(probe, teacher, settle_s=0.1):
         for _ in range(500):  # planning first (about a second)
-            if teacher.teacher.plans:
+            if teacher.teacher.planned:
                 break
             await asyncio.sleep(0.01)
         # Sim time runs 4x faster than the wall clock here: the teacher must follow it.

@@ -19,6 +19,7 @@ from sim_bridge.teacher import (
     HEAD_CAMERA_POSITION,
     PUPPET_POINTS,
     TEACHER_TARGET,
+    FeedbackLog,
     Task,
     Teacher,
     TeacherConfig,
@@ -328,3 +329,42 @@ def test_scene_constants_match_scene_teach() -> None:
     np.testing.assert_allclose(sim.object_poses()["teacher_target"].position, TEACHER_TARGET,
                                atol=1e-3)
     assert sim.world_to_base(np.array([0.0, 0.0, 0.75]))[0][2] == pytest.approx(TABLE_Z, abs=1e-6)
+
+
+# --------------------------------------------------------------------------- long runs
+
+
+def test_a_looping_teacher_keeps_only_the_plans_around_the_current_demo(noisy) -> None:
+    teacher, frames = noisy
+    assert teacher.planned == 3
+    assert sorted(teacher._plans) == [1, 2]  # demo 0 was dropped once demo 2 began
+    table = teacher.plan(2).hand_table
+    assert table is not None and table.base is None  # owns its (N, 3), no (N, 4, 4) behind it
+    # A dropped plan is made again the same (it follows from the seed and the index).
+    again = teacher.plan(0)
+    fresh = Teacher(config=TeacherConfig(seed=5), demos=3).plan(0)
+    assert again.variation == fresh.variation
+    np.testing.assert_array_equal(again.hand_table, fresh.hand_table)
+    # Time lookups need only the durations kept, in every demo and pause.
+    for k in range(3):
+        start = teacher.demo_start(k)
+        assert teacher.active(start + 0.1) == (k, pytest.approx(0.1))
+        assert teacher.active(start - 0.01)[0] == -1
+    with pytest.raises(IndexError, match="demonstration 3 out of range"):
+        teacher.plan(3)
+
+
+def test_feedback_log_keeps_the_newest_pairs_in_order() -> None:
+    log = FeedbackLog(4)
+    assert len(log) == 0 and log.arrays()[0].size == 0
+    for i in range(3):
+        log.append(float(i), 10.0 * i)
+    np.testing.assert_array_equal(log.arrays()[0], [0.0, 1.0, 2.0])
+    for i in range(3, 10):
+        log.append(float(i), 10.0 * i)
+    t, e = log.arrays()
+    assert len(log) == 4
+    np.testing.assert_array_equal(t, [6.0, 7.0, 8.0, 9.0])
+    np.testing.assert_array_equal(e, [60.0, 70.0, 80.0, 90.0])
+    with pytest.raises(ValueError, match="capacity"):
+        FeedbackLog(0)
