@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import sys
+import warnings
 from typing import Any
 
 import msgspec
@@ -115,6 +116,25 @@ class NDArray(msgspec.Struct, frozen=True):
             raise ValueError(f"{name} must have shape {want_s}, got {got}")
         if finite and not self.all_finite():
             raise ValueError(f"{name} contains NaN or inf")
+
+
+# Huge finite values overflow surely_finite's dot product; the exact check then decides, so
+# numpy's warning about it is noise (a hostile payload would print it into a node's log).
+warnings.filterwarnings("ignore", "overflow encountered in dot", RuntimeWarning, __name__)
+
+
+def surely_finite(a: np.ndarray) -> bool:
+    """True only when every element of the float array ``a`` is finite, in one numpy call:
+    a dot product is NaN or inf when some element is, and also, rarely, when huge finite
+    values overflow it. False therefore means "check exactly" (``finite_array``), or take a
+    path that handles non-finite values anyway. The hot paths' cheap test."""
+    flat = a.reshape(-1)
+    return math.isfinite(flat.dot(flat))
+
+
+def finite_array(a: np.ndarray) -> bool:
+    """No NaN or inf in the float array ``a``: exact, and one numpy call when that holds."""
+    return surely_finite(a) or bool(np.isfinite(a).all())
 
 
 def is_finite(values: Any) -> bool:

@@ -19,6 +19,7 @@ from typing import Literal
 
 import numpy as np
 
+from protocol.arrays import finite_array
 from protocol.baxter import JOINT_SUFFIXES, LOWER, MAX_SPEED, UPPER
 
 N_JOINTS = 7
@@ -36,13 +37,6 @@ def _frozen(a: np.ndarray | None) -> np.ndarray | None:
     out = np.array(a, dtype=float, copy=True)
     out.flags.writeable = False
     return out
-
-
-def _all_finite(q: np.ndarray) -> bool:
-    """No NaN or inf in a float array. The dot product is finite exactly when every value
-    is, barring overflow of huge values, which the exact check then sorts out; one numpy
-    call instead of two on these 7-element arrays."""
-    return math.isfinite(q.dot(q)) or bool(np.isfinite(q).all())
 
 
 def _clip(q: np.ndarray, lower: np.ndarray | float, upper: np.ndarray | float) -> np.ndarray:
@@ -161,7 +155,7 @@ _DEFAULT_LIMITS = SafetyLimits()
 def refuse_non_finite(q: np.ndarray, names: tuple[str, ...] = JOINT_SUFFIXES) -> str | None:
     """A refusal naming the non-finite (NaN/inf) joints of ``q``, or None if all are finite."""
     q = np.asarray(q, dtype=float)
-    if _all_finite(q):
+    if finite_array(q):
         return None
     bad = ~np.isfinite(q)
     joints = ", ".join(f"{names[i]}={q[i]}" for i in np.flatnonzero(bad))
@@ -224,7 +218,7 @@ def deadman(last_target_stamp: float | None, now: float,
 
 
 def _finite_or_none(q: np.ndarray | None) -> np.ndarray | None:
-    return q if q is not None and _all_finite(q) else None
+    return q if q is not None and finite_array(q) else None
 
 
 def _recent_sent(state: SafetyState, now: float, limits: SafetyLimits) -> np.ndarray | None:
@@ -335,7 +329,7 @@ def make_safe_command(target: np.ndarray | None, state: SafetyState, now: float,
     if np.count_nonzero(m_pos2) and np.count_nonzero(m_pos2 & ~m_pos):
         reasons.append(f"clamped to position limits: {_names(m_pos2 & ~m_pos, names)}")
     # 7. last line of defence
-    if not _all_finite(out):
+    if not finite_array(out):
         return _hold(state, lim, ["hold: internal error, non-finite output"], now)
     out.flags.writeable = False  # a fresh array nothing else refers to: frozen in place
     return SafeCommand(out, out != q, reasons, False)

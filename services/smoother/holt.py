@@ -14,10 +14,9 @@ Pure: arrays in, arrays out; no I/O.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from protocol.arrays import surely_finite
 from protocol.kinect import INFERRED, N_JOINTS
 
 DEFAULT_ALPHA = 0.30
@@ -125,21 +124,20 @@ class HoltFilter:
         "all tracked") and return the smoothed positions (J, 3), written into ``out`` if given.
         """
         y = positions
+        # Fast path: every joint measured, no masks. The checks are the cheapest ones numpy
+        # offers for 25x3 (a rare overflow of the dot product falls through to the exact
+        # masked path): about 1.5 µs of the budget.
         if (self._steady and t >= self._t_prev and t - self._t_prev <= self.max_gap
-                and getattr(y, "shape", None) == self._s.shape):
-            # Fast path: every joint measured, no masks. The checks are the cheapest exact
-            # ones numpy offers for 25x3 (a dot product is NaN/inf iff some value is, barring
-            # overflow, which falls through to the exact check): about 1.5 µs of the budget.
-            flat = y.reshape(-1)
-            if ((states is None or np.count_nonzero(states) == self.n_joints)
-                    and math.isfinite(flat.dot(flat))):
-                s, e = self._s, self._e
-                s += self._b  # s holds the forecast f = S_{t-1} + b_{t-1}
-                np.subtract(y, s, out=e)
-                np.multiply(self._k, e, out=self._d)
-                self._x += self._d  # S_t = f + alpha*e, b_t = b_{t-1} + gamma*alpha*e
-                self._t_prev = t  # _last_t is filled lazily when the steady run ends
-                return self._output(out)
+                and getattr(y, "shape", None) == self._s.shape
+                and (states is None or np.count_nonzero(states) == self.n_joints)
+                and surely_finite(y)):
+            s, e = self._s, self._e
+            s += self._b  # s holds the forecast f = S_{t-1} + b_{t-1}
+            np.subtract(y, s, out=e)
+            np.multiply(self._k, e, out=self._d)
+            self._x += self._d  # S_t = f + alpha*e, b_t = b_{t-1} + gamma*alpha*e
+            self._t_prev = t  # _last_t is filled lazily when the steady run ends
+            return self._output(out)
         self._update_masked(float(t), np.asarray(y, dtype=np.float64), states)
         return self._output(out)
 

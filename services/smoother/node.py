@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from protocol.arrays import NDArray
+from protocol.arrays import NDArray, surely_finite
 from protocol.messages import Header, SkeletonFrame
 from services.runtime import Node, NodeConfig
 from services.smoother.holt import DEFAULT_ALPHA, DEFAULT_GAMMA, DEFAULT_MAX_GAP, HoltFilter
@@ -50,8 +49,7 @@ class SmootherNode(Node):
         smoothed = self.filter.update(frame.header.stamp_ns * 1e-9, frame.positions.numpy(), states)
         if self.config.forecast_steps:
             smoothed = self.filter.forecast(self.config.forecast_steps)
-        flat = smoothed.reshape(-1)
-        if math.isfinite(flat.dot(flat)):  # every joint has an estimate: states pass through
+        if surely_finite(smoothed):  # every joint has an estimate: states pass through
             out_states = frame.states
         else:  # a joint never measured stays NaN and is published as not tracked
             seen = np.isfinite(smoothed).all(axis=1)

@@ -332,6 +332,12 @@ def test_all_finite_agrees_with_numpy(dtype: str, size: int, bad) -> None:
     assert arr.all_finite() is want
     view = msgspec.msgpack.decode(msgspec.msgpack.encode(arr), type=NDArray)
     assert isinstance(view.data, memoryview) and view.all_finite() is want
+    if dtype[1] == "f":  # the ndarray checks of the hot paths: exact, and never a false "finite"
+        from protocol.arrays import finite_array, surely_finite
+
+        with np.errstate(over="ignore"):  # pytest resets the module's warning filter
+            assert finite_array(a) is want
+            assert not surely_finite(a) or want
 
 
 def test_skeleton_states_checked_whatever_their_dtype() -> None:
