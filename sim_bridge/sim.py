@@ -329,6 +329,19 @@ class Simulator:
                                  for a in pair])
         self._ft_idx = _as_slice(np.sort(ft_idx))  # a slice (a view, no copies) in our models
         self._ft_sum = np.zeros(ft_idx.size)
+        # Where MuJoCo keeps each wrist sensor's last samples (the model asks for a chunk's
+        # worth, nsample): per sensor [time cursor, sample cursor, n times, n x 3 values].
+        # One index array picks all values, ordered like _ft_idx, as (sensor, sample, axis).
+        ft_ids = sorted((s.id for arm in baxter.ARMS
+                         for s in (self._ft_force[arm], self._ft_torque[arm])),
+                        key=lambda i: int(m.sensor_adr[i]))
+        n_hist = {int(m.sensor_history[i][0]) for i in ft_ids}
+        self._ft_hist_n = n_hist.pop() if len(n_hist) == 1 else 0  # 0: no usable history
+        if self._ft_hist_n:
+            n = self._ft_hist_n
+            self._ft_hist_idx = np.stack([
+                int(m.sensor_historyadr[i]) + 2 + n + np.arange(3 * n).reshape(n, 3)
+                for i in ft_ids])
         self._tare = {arm: np.zeros(6) for arm in baxter.ARMS}
         self.noise: SensorNoise | None = None  # set_sensor_noise() turns it on
         self._noise_rng = np.random.default_rng(seed)
@@ -404,6 +417,10 @@ class Simulator:
                 self._update_rates(k)
             if k == 1:
                 mujoco.mj_step(m, d)
+            elif k == self._ft_hist_n:
+                # The usual chunk: MuJoCo steps it in one call and has kept the samples.
+                mujoco.mj_step(m, d, nstep=k)
+                d.sensordata[idx] = d.history[self._ft_hist_idx].sum(axis=1).reshape(-1) * (1.0 / k)
             else:
                 total[:] = 0.0
                 for _ in range(k):
@@ -805,6 +822,7 @@ class Simulator:
             mujoco.mj_resetDataKeyframe(m, d, self._home_key)
         else:
             mujoco.mj_resetData(m, d)
+        history = d.history.copy()  # sensor history as a reset at time 0 leaves it
         rng = np.random.default_rng(seed)
         self._place_objects(rng, layout or self.layout)
         for arm in baxter.ARMS:
@@ -821,6 +839,9 @@ class Simulator:
         self.step(int(round(TARE_SETTLE_S / m.opt.timestep)))
         self.tare()
         d.time = 0.0
+        # Back to its state at time 0 too: MuJoCo records a sample only when the time has
+        # passed the newest one, so the settle's samples would block the first 0.2 s.
+        d.history[:] = history
         # Warnings raised while settling belong to the reset, not to the run.
         for w in range(len(d.warning)):
             d.warning[w].number = 0

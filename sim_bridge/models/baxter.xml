@@ -264,11 +264,13 @@
     <position name="left_gripper_r" class="finger" joint="left_gripper_r_finger_joint"/>
   </actuator>
 
+  <!-- nsample: MuJoCo keeps each wrist reading's last 10 samples (one 10 ms control chunk),
+       so the simulator reports their mean without a Python loop over the 1 kHz steps. -->
   <sensor>
-    <force name="right_ft_force" site="right_ft"/>
-    <torque name="right_ft_torque" site="right_ft"/>
-    <force name="left_ft_force" site="left_ft"/>
-    <torque name="left_ft_torque" site="left_ft"/>
+    <force name="right_ft_force" site="right_ft" nsample="10"/>
+    <torque name="right_ft_torque" site="right_ft" nsample="10"/>
+    <force name="left_ft_force" site="left_ft" nsample="10"/>
+    <torque name="left_ft_torque" site="left_ft" nsample="10"/>
   </sensor>
 
   <keyframe>
