@@ -5,9 +5,11 @@
     y_hat_{t+k} = S_t + k*b_t                           (eq. 4.13)
     S_1 = y_1,  b_1 = y_2 - y_1                         (eq. 4.14)
 
-The code uses the algebraically identical error-correction form, which needs fewer array
-operations per frame: with the one-step forecast f = S_{t-1} + b_{t-1} and its error
-e = y_t - f,  S_t = f + alpha*e  and  b_t = b_{t-1} + gamma*alpha*e.
+The code uses algebraically identical forms that need fewer array operations per frame:
+with one alpha and gamma for all joints, eq. 4.11-4.12 expanded into one matrix product
+[S_t; b_t] = M [S_{t-1}; b_{t-1}; y_t]; with per-joint factors, the error-correction form
+(one-step forecast f = S_{t-1} + b_{t-1}, its error e = y_t - f, S_t = f + alpha*e and
+b_t = b_{t-1} + gamma*alpha*e).
 
 Pure: arrays in, arrays out; no I/O.
 """
@@ -58,13 +60,21 @@ class HoltFilter:
         self._gamma = _per_joint(gamma, n_joints, "gamma")
         self._ga = self._gamma * self._alpha  # gamma*alpha, used by the trend update
         shape = (n_joints, 3)
-        # Level and trend live in one (2, J, 3) array so the fast path updates both with a
-        # single multiply-add by K = [alpha; gamma*alpha] (full copies: same-shape ufuncs are
+        # Level, trend and the incoming frame live in one (3, J, 3) array z = [S; b; y]. With
+        # the same alpha and gamma for every joint the update is one small matrix product,
+        # [S; b] <- M z with M = [[1-a, 1-a, a], [-ga, 1-ga, ga]] (eq. 4.11-4.12 expanded):
+        # three numpy calls a frame. Otherwise (per-joint factors) it is the error-correction
+        # form with K = [alpha; gamma*alpha] as full (2, J, 3) arrays (same-shape ufuncs are
         # much cheaper than broadcasting a (J, 1) column).
-        self._x = np.zeros((2, *shape))
-        self._s = self._x[0]  # views: always written in place, never rebound
-        self._b = self._x[1]
+        # Two such arrays take turns (the product goes into the other one, which becomes
+        # current), so nothing is copied back; every method reaches them through the views
+        # _bind sets.
+        self._zs = (np.zeros((3, *shape)), np.zeros((3, *shape)))
+        self._bind(0)
         self._s.fill(np.nan)
+        a, g = float(self._alpha[0, 0]), float(self._gamma[0, 0])
+        uniform = bool(np.all(self._alpha == a) and np.all(self._gamma == g))
+        self._m = np.array([[1 - a, 1 - a, a], [-g * a, 1 - g * a, g * a]]) if uniform else None
         self._k = np.stack([np.repeat(self._alpha, 3, axis=1), np.repeat(self._ga, 3, axis=1)])
         self._e = np.empty(shape)  # scratch: forecast error
         self._d = np.empty((2, *shape))  # scratch: K * e
@@ -75,6 +85,14 @@ class HoltFilter:
         # True while every joint has level and trend and all were measured at _t_prev, so a
         # frame with every joint measured can take the mask-free path.
         self._steady = False
+
+    def _bind(self, i: int) -> None:
+        """Make ``_zs[i]`` the current [S; b; y] (views into it) and the other the target."""
+        z = self._zs[i]
+        self._cur = i
+        self._x, self._s, self._b, self._y = z[:2], z[0], z[1], z[2]
+        self._z2 = z.reshape(3, -1)
+        self._target = self._zs[1 - i].reshape(3, -1)[:2]
 
     @property
     def alpha(self) -> np.ndarray:
@@ -131,11 +149,16 @@ class HoltFilter:
                 and getattr(y, "shape", None) == self._s.shape
                 and (states is None or np.count_nonzero(states) == self.n_joints)
                 and surely_finite(y)):
-            s, e = self._s, self._e
-            s += self._b  # s holds the forecast f = S_{t-1} + b_{t-1}
-            np.subtract(y, s, out=e)
-            np.multiply(self._k, e, out=self._d)
-            self._x += self._d  # S_t = f + alpha*e, b_t = b_{t-1} + gamma*alpha*e
+            if self._m is not None:
+                np.copyto(self._y, y)
+                np.dot(self._m, self._z2, out=self._target)
+                self._bind(1 - self._cur)
+            else:
+                s, e = self._s, self._e
+                s += self._b  # s holds the forecast f = S_{t-1} + b_{t-1}
+                np.subtract(y, s, out=e)
+                np.multiply(self._k, e, out=self._d)
+                self._x += self._d  # S_t = f + alpha*e, b_t = b_{t-1} + gamma*alpha*e
             self._t_prev = t  # _last_t is filled lazily when the steady run ends
             return self._output(out)
         self._update_masked(float(t), np.asarray(y, dtype=np.float64), states)

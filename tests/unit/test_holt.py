@@ -32,13 +32,17 @@ def reference_array(y: np.ndarray, alpha: np.ndarray, gamma: np.ndarray) -> np.n
     return out
 
 
-@pytest.fixture
-def data() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+@pytest.fixture(params=["per-joint", "uniform"])
+def data(request) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A random walk per joint; factors per joint (the error-correction update) or one pair
+    for all joints (the matrix-product update)."""
     rng = np.random.default_rng(42)
     t = np.arange(80) / 30.0
     y = np.cumsum(rng.normal(scale=0.01, size=(80, N_JOINTS, 3)), axis=0) + rng.normal(size=3)
     alpha = rng.uniform(0.05, 0.95, N_JOINTS)
     gamma = rng.uniform(0.05, 0.95, N_JOINTS)
+    if request.param == "uniform":
+        alpha, gamma = np.full(N_JOINTS, alpha[0]), np.full(N_JOINTS, gamma[0])
     return t, y, alpha, gamma
 
 
@@ -46,6 +50,8 @@ def test_update_matches_scalar_transcription(data):
     t, y, alpha, gamma = data
     ref = reference_array(y, alpha, gamma)
     f = HoltFilter(alpha=alpha, gamma=gamma)
+    # The update the factors choose: one matrix product when all joints share them.
+    assert (f._m is not None) == bool(np.ptp(alpha) == 0 and np.ptp(gamma) == 0)
     out = np.stack([f.update(t[i], y[i], np.full(N_JOINTS, TRACKED)) for i in range(len(t))])
     np.testing.assert_allclose(out, ref, rtol=0, atol=1e-12)
     np.testing.assert_allclose(f.alpha, alpha)
