@@ -67,6 +67,12 @@ SPECS: tuple[KeySpec, ...] = (
 SPEC_BY_NAME: dict[str, KeySpec] = {s.name: s for s in SPECS}
 
 
+# Key parameters that name an open-ended set: a demonstration per recording, any node or
+# skill a deployment (or a hostile client) makes up. Nodes count such keys per template,
+# not per key, so a long-running node's health report and memory do not grow with each.
+OPEN_ENDED_PARAMS = frozenset({"demo_id", "node", "skill"})
+
+
 class UnknownKeyError(LookupError):
     """A key that no template matches."""
 
@@ -106,6 +112,19 @@ class Keys:
             if match:
                 return spec, match.groupdict()
         raise UnknownKeyError(f"no message type is registered for key {key!r}")
+
+    def counted(self, key: str) -> str:
+        """The key a node counts ``key`` under: the key itself, or its template with the
+        open-ended parameters as ``*`` (every demonstration as ``learner/demos/*``). Keys that
+        no template matches share one entry, the wildcard of everything."""
+        try:
+            spec, params = self.parse(key)
+        except UnknownKeyError:
+            return self.everything
+        if OPEN_ENDED_PARAMS.isdisjoint(params):
+            return key
+        return self.prefix + spec.template.format(
+            **{k: "*" if k in OPEN_ENDED_PARAMS else v for k, v in params.items()})
 
     def type_of(self, key: str) -> type[m.Message] | None:
         return self.parse(key)[0].type

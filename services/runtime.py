@@ -174,26 +174,46 @@ def delivery_for(keys: Keys, key_expr: str) -> Delivery:
 # --------------------------------------------------------------------------- counters
 
 class Counters:
-    """Per-key message counts and decode errors, shared by Zenoh threads and the loop."""
+    """Per-key message counts and decode errors, shared by Zenoh threads and the loop.
 
-    def __init__(self) -> None:
+    ``fold`` maps a key to the one it is counted under (``Keys.counted``: keys with an
+    open-ended parameter, such as one per demonstration, share their template's entry), so
+    the counts stay bounded however long the node runs and whatever keys arrive."""
+
+    def __init__(self, fold: Callable[[str], str] | None = None) -> None:
         self._lock = threading.Lock()
         self.msgs_in: dict[str, int] = {}
         self.msgs_out: dict[str, int] = {}
         self.decode_errors: dict[str, int] = {}
         self.last_error = ""
         self._logged_keys: set[str] = set()
+        self._fold = fold
+        self._fold_cache: dict[str, str] = {}  # fold's answers (parsing a key is slow), bounded
+
+    def counted(self, key: str) -> str:
+        """The key ``key`` is counted under."""
+        if self._fold is None:
+            return key
+        folded = self._fold_cache.get(key)
+        if folded is None:
+            folded = self._fold(key)
+            if len(self._fold_cache) < _MAX_CACHED_KEYS:
+                self._fold_cache[key] = folded
+        return folded
 
     def incoming(self, key: str) -> None:
+        key = self.counted(key)
         with self._lock:
             self.msgs_in[key] = self.msgs_in.get(key, 0) + 1
 
     def outgoing(self, key: str) -> None:
+        key = self.counted(key)
         with self._lock:
             self.msgs_out[key] = self.msgs_out.get(key, 0) + 1
 
     def bad_payload(self, key: str, reason: str) -> None:
         """Count a rejected payload; log the first one per key (a flood must not flood logs)."""
+        key = self.counted(key)
         with self._lock:
             self.decode_errors[key] = self.decode_errors.get(key, 0) + 1
             self.last_error = reason
@@ -308,7 +328,7 @@ class Node:
         self.bus = bus if bus is not None else BusConfig()
         self.name = self.config.name or self.kind
         self.keys = Keys(self.bus.robot)
-        self.counters = Counters()
+        self.counters = Counters(self.keys.counted)
         self.log = logging.getLogger(f"lfd.{self.name}")
         self.session: zenoh.Session = None  # type: ignore[assignment]
         self.loop: asyncio.AbstractEventLoop = None  # type: ignore[assignment]

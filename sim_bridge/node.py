@@ -199,8 +199,8 @@ class _Counters(Counters):
     and that add the sim thread's :class:`_RawOut` counts when read (so the 100 Hz streams
     take no lock per message)."""
 
-    def __init__(self, on_bad: Any) -> None:
-        super().__init__()
+    def __init__(self, on_bad: Any, fold: Any) -> None:
+        super().__init__(fold)
         self._on_bad = on_bad
         self._raw: list[_RawOut] = []
         self._folded: dict[str, int] = {}
@@ -355,7 +355,7 @@ class SimBridgeNode(Node):
 
     def __init__(self, config: SimBridgeConfig | None = None, bus: BusConfig | None = None) -> None:
         super().__init__(config, bus)
-        self.counters = _Counters(self._bad_payload_seen)
+        self.counters = _Counters(self._bad_payload_seen, self.keys.counted)
         self._commands: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
         self._halt = threading.Event()
         self._ready = threading.Event()

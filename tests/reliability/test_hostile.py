@@ -342,8 +342,10 @@ def test_nodes_survive_hostile_payloads_on_every_key(fleet: Fleet, probes: Calla
         errors = h.decode_errors if h else {}
         sent = sum(storm.sent[k] for k in keys[node])
         refused = sum(storm.refused[k] for k in keys[node])
-        counted = sum(errors.get(k, 0) for k in keys[node])
-        uncounted = [k.removeprefix(KEYS.prefix) for k in keys[node] if not errors.get(k)]
+        # Keys with an open-ended part (a node, a demonstration) count under their template.
+        counted = sum(errors.get(c, 0) for c in {KEYS.counted(k) for k in keys[node]})
+        uncounted = [k.removeprefix(KEYS.prefix) for k in keys[node]
+                     if not errors.get(KEYS.counted(k))]
         w1 = _work(after[node]) if node in after else (0, 0)
         w2 = _work(later[node]) if node in later else (0, 0)
         pid_ok = h is not None and h.pid == fleet.pid(node)

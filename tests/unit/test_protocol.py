@@ -231,6 +231,29 @@ def test_keys_build_and_parse() -> None:
         Keys("bad robot")
 
 
+def test_keys_with_open_ended_parts_are_counted_per_template() -> None:
+    from services.runtime import Counters
+
+    k = Keys()
+    assert k.counted(k.cmd_joints("left")) == k.cmd_joints("left")  # arms, cameras: as is
+    assert k.counted(k.camera("head_camera", "rgb")) == k.camera("head_camera", "rgb")
+    assert k.counted(k.demo("demo-7")) == "lfd/baxter/learner/demos/*"
+    assert k.counted(k.build("health", node="x")) == "lfd/baxter/health/*"
+    assert k.counted(k.model("assembly")) == "lfd/baxter/learner/models/*"
+    assert k.counted("lfd/baxter/no/such/key") == k.everything
+    # A node that sees thousands of demonstrations (or made-up keys) keeps one entry each.
+    c = Counters(k.counted)
+    for i in range(3000):
+        c.incoming(k.demo(f"demo-{i}"))
+        c.outgoing(k.demo(f"demo-{i}"))
+        c.bad_payload(f"lfd/baxter/junk/{i}", "not a key")
+    c.incoming(k.task_cmd)
+    assert c.msgs_in == {"lfd/baxter/learner/demos/*": 3000, k.task_cmd: 1}
+    assert c.msgs_out == {"lfd/baxter/learner/demos/*": 3000}
+    assert c.decode_errors == {k.everything: 3000}
+    assert len(c._logged_keys) == 1
+
+
 def test_every_template_parses_back() -> None:
     k = Keys()
     for spec in SPECS:
