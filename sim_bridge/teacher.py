@@ -52,7 +52,7 @@ from __future__ import annotations
 
 import bisect
 import math
-import threading
+from collections.abc import Generator, Iterator
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -509,6 +509,15 @@ class DemoPlan:
         return self.segment_at(t).phase
 
 
+def _finish(steps: Generator[None, None, Segment]) -> Segment:
+    """Run a planning generator to the end; its return value."""
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
+
+
 class FeedbackLog:
     """The last ``capacity`` (t, error) pairs in preallocated arrays: a teacher looping for
     hours keeps the same memory (a deque of tuples grew by about 10 MB per 20 minutes)."""
@@ -633,8 +642,7 @@ class Teacher:
         # a teacher looping for hours stays the same size) and every planned one's duration.
         self._plans: dict[int, DemoPlan] = {}
         self._durations: list[float] = []
-        # The node plans the next demonstration in a worker thread while this one plays.
-        self._plan_lock = threading.Lock()
+        self._making: dict[int, Generator[None, None, DemoPlan]] = {}  # plans half made
         self.starts: list[float] = []
         self.truth: list[DemoTruth] = []
         self._frame = 0
@@ -744,13 +752,15 @@ class Teacher:
     # ------------------------------------------------------------------ planning
     def _moving_segment(self, phase: Phase, t0: float, duration: float, q_start: np.ndarray,
                         path: np.ndarray, end_speed: float = 0.0,
-                        q_end: np.ndarray | None = None) -> Segment:
+                        q_end: np.ndarray | None = None) -> Generator[None, None, Segment]:
         """A segment along ``path`` (n, 3) robot hand points, timed by the person's hand;
         ``q_end`` forces the final angles (the arm is redundant, so the solution continued
-        along the path can end on another posture for the same hand point)."""
+        along the path can end on another posture for the same hand point). A generator
+        that pauses after each IK solve (see ``plan_steps``); its return value is the segment."""
         qs = [q_start]
         for p in path[1:]:
             qs.append(self._solve(p, qs[-1]).q)
+            yield
         q = np.stack(qs)
         sigma = np.linspace(0.0, 1.0, len(path))
         if q_end is not None:
@@ -781,24 +791,45 @@ class Teacher:
         s = np.linspace(0.0, 1.0, 41)[:, None]
         p0 = self.robot_hand(q0)
         path = p0 + (self.rest_point - p0) * s + 0.10 * np.sin(np.pi * s) * np.array([0, 0, 1.0])
-        move = self._moving_segment("idle", cfg.lead_in_hold_s,
-                                    cfg.lead_in_move_s, q0, path, q_end=self.q_rest)
+        move = _finish(self._moving_segment("idle", cfg.lead_in_hold_s,
+                                            cfg.lead_in_move_s, q0, path, q_end=self.q_rest))
         return [hold, move]
 
     def plan(self, index: int) -> DemoPlan:
-        """Plan demonstration ``index`` and those before it not yet planned (deterministic in
-        the seed and the index: one dropped by ``forget_before`` is planned again the same);
-        safe to call from a worker thread while the frames are stepped."""
+        """Demonstration ``index``, planned now if need be (with those before it not yet
+        planned). Deterministic in the seed and the index: a plan dropped by
+        ``forget_before`` comes back the same."""
+        plan = self._plans.get(index)
+        if plan is not None:
+            return plan
+        for _ in self.plan_steps(index):
+            pass
+        return self._plans[index]
+
+    def plan_steps(self, index: int) -> Iterator[None]:
+        """Plan demonstration ``index`` (and those before it not yet planned) a little at a
+        time: one IK solve, a few milliseconds, per step. The node runs the steps between
+        frames on its event loop; in a worker thread the planning starved the loop for up to
+        half a second (numpy releases and retakes the GIL too often for the loop to get it),
+        and the frames stopped. A plan half made by an abandoned iterator is finished by the
+        next one that asks for it, not started again."""
         if not 0 <= index < self.demos:
             raise IndexError(f"demonstration {index} out of range (the teacher gives {self.demos})")
-        with self._plan_lock:
-            while len(self._durations) <= index:
-                k = len(self._durations)
-                self._plans[k] = self._plan(k)
-                self._durations.append(self._plans[k].duration)
-            if index not in self._plans:
-                self._plans[index] = self._plan(index)
-            return self._plans[index]
+        while index not in self._plans:
+            k = min(index, len(self._durations))  # the earliest one missing
+            steps = self._making.get(k)
+            if steps is None:
+                steps = self._making[k] = self._plan(k)
+            try:
+                while True:
+                    next(steps)
+                    yield
+            except StopIteration as done:
+                if k not in self._plans:  # else another caller took these steps over and finished
+                    del self._making[k]
+                    self._plans[k] = done.value
+                    if k == len(self._durations):
+                        self._durations.append(done.value.duration)
 
     @property
     def planned(self) -> int:
@@ -812,14 +843,12 @@ class Teacher:
         return self.plan(index).duration
 
     def forget_before(self, index: int) -> None:
-        """Drop the plans of demonstrations before ``index`` (their durations stay). Takes no
-        lock, so the event loop never waits here for a plan being made in a worker thread:
-        ``list`` of a dict and ``pop`` are each atomic."""
+        """Drop the plans of demonstrations before ``index`` (their durations stay)."""
         for k in list(self._plans):
             if k < index:
                 self._plans.pop(k, None)
 
-    def _plan(self, index: int) -> DemoPlan:
+    def _plan(self, index: int) -> Generator[None, None, DemoPlan]:
         cfg = self.config
         rng = np.random.default_rng([cfg.seed, 0, index])
         speed = rng.uniform(*cfg.speed_range)
@@ -860,26 +889,26 @@ class Teacher:
             t += d
 
         def move(phase: Phase, d: float, path: np.ndarray, end_speed: float = 0.0,
-                 q_end: np.ndarray | None = None) -> np.ndarray:
+                 q_end: np.ndarray | None = None) -> Generator[None, None, np.ndarray]:
             nonlocal t
-            seg = self._moving_segment(phase, t, d, segs[-1].q_at(segs[-1].t1) if segs else q,
-                                       path, end_speed, q_end)
+            seg = yield from self._moving_segment(
+                phase, t, d, segs[-1].q_at(segs[-1].t1) if segs else q, path, end_speed, q_end)
             segs.append(seg)
             t += d
             return seg.q_at(seg.t1)
 
         hold("settle", dur["settle"], q)
-        move("approach", dur["approach"], arch(self.rest_point, above, 0.02, 0.5 * bow))
-        q_g = move("descend", dur["descend"], line(above, grasp))
+        yield from move("approach", dur["approach"], arch(self.rest_point, above, 0.02, 0.5 * bow))
+        q_g = yield from move("descend", dur["descend"], line(above, grasp))
         t_grasp = t
         hold("grasp", dur["grasp"], q_g)
         t_lift = t
-        q_p = move("carry", dur["carry"], arch(grasp, place, arc, bow), cfg.setdown_speed)
+        q_p = yield from move("carry", dur["carry"], arch(grasp, place, arc, bow), cfg.setdown_speed)
         t_placed = t
         hold("hold", dur["hold"], q_p)
         t_release = t
         hold("release", dur["release"], q_p)
-        move("withdraw", dur["withdraw"], arch(place, self.rest_point, 0.06, 0.0), q_end=self.q_rest)
+        yield from move("withdraw", dur["withdraw"], arch(place, self.rest_point, 0.06, 0.0), q_end=self.q_rest)
         hold("rest", dur["rest"], self.q_rest)
         hand_g = self.hand_of(q_g)
         block_start = self._block_from_hand(hand_g)
@@ -896,6 +925,7 @@ class Teacher:
                         {"speed": speed, "arc_height": arc, "bow": bow, "hover": hover,
                          "grasp_dx": g_off[0], "grasp_dy": g_off[1], "place_dx": p_off[0],
                          "place_dy": p_off[1]}, flex)
+        yield
         times = np.arange(0.0, t + HAND_TABLE_DT, HAND_TABLE_DT)
         q_all = np.stack([np.concatenate([plan.q_at(x), self.wrist]) for x in times])
         # A copy: the slice is a view that would keep all (N, 4, 4) hand poses alive.

@@ -15,6 +15,7 @@ import asyncio
 import contextlib
 import math
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -52,6 +53,7 @@ class TeacherNodeConfig(NodeConfig):
     camera_orientation: list[float] = field(default_factory=lambda: list(HEAD_CAMERA_ORIENTATION))  # its quaternion w, x, y, z
     clock_wait_s: float = 1.0  # wait this long for a sim clock before pacing by the wall clock
     body_id: int = 1  # Kinect body id in the frames
+    plan_slice_ms: float = 5.0  # planning the next demonstration runs between frames in slices of about this (ms)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -59,6 +61,8 @@ class TeacherNodeConfig(NodeConfig):
             raise ValueError(f"arm must be one of {ARMS}, got {self.arm!r}")
         if self.demos < 0 or self.pause_s < 0 or self.lead_in_s < 0 or self.clock_wait_s < 0:
             raise ValueError("demos, pause_s, lead_in_s and clock_wait_s must be >= 0")
+        if not self.plan_slice_ms > 0:
+            raise ValueError(f"plan_slice_ms must be > 0, got {self.plan_slice_ms!r}")
         for name, n in (("block_a", 3), ("block_b", 3), ("camera_position", 3),
                         ("camera_orientation", 4)):
             v = getattr(self, name)
@@ -134,14 +138,16 @@ class TeacherNode(Node):
 
     # ------------------------------------------------------------------ the loop
     async def main(self) -> None:
-        # Planning costs about a second per demonstration: off the event loop, and lazily
-        # (the first one now, each next one while the one before plays), so that a restarted
-        # or a long-looping teacher starts at once.
+        # Planning costs about half a second per demonstration: lazily (the first one now,
+        # each next one while the one before plays), so that a restarted or a long-looping
+        # teacher starts at once; and in slices between frames (Teacher.plan_steps says why
+        # not in a thread).
         demos = self.teacher.demos
         if demos:
-            await asyncio.to_thread(self.teacher.plan, 0)
+            for _ in self.teacher.plan_steps(0):
+                await asyncio.sleep(0)  # health and liveliness keep going meanwhile
         started = -1  # the last demonstration that has begun
-        ahead: asyncio.Future | None = None
+        ahead: Iterator[None] | None = None  # planning of the next demonstration, under way
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(self._clock_event.wait(), self.config.clock_wait_s)
         self.sim_clock = self._clock_ns is not None
@@ -155,11 +161,16 @@ class TeacherNode(Node):
             self._publish(frame)
             self._report()
             started = max(started, frame.demo)
-            if ahead is not None and ahead.done():
-                ahead.result()  # a planning error surfaces here, not as a lost exception
             planned = self.teacher.planned
-            if planned < demos and planned <= started + 1 and (ahead is None or ahead.done()):
-                ahead = asyncio.ensure_future(asyncio.to_thread(self.teacher.plan, planned))
+            if ahead is None and planned < demos and planned <= started + 1:
+                ahead = self.teacher.plan_steps(planned)
+            if ahead is not None:
+                deadline = time.perf_counter() + self.config.plan_slice_ms * 1e-3
+                for _ in ahead:
+                    if time.perf_counter() >= deadline:
+                        break  # the rest after the next frame
+                else:
+                    ahead = None
 
     async def _wait_until(self, stamp_ns: int) -> None:
         if not self.sim_clock:

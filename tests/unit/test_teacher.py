@@ -368,3 +368,16 @@ def test_feedback_log_keeps_the_newest_pairs_in_order() -> None:
     np.testing.assert_array_equal(e, [60.0, 70.0, 80.0, 90.0])
     with pytest.raises(ValueError, match="capacity"):
         FeedbackLog(0)
+
+
+def test_planning_runs_in_small_steps_and_a_half_made_plan_is_finished() -> None:
+    teacher = Teacher(config=TeacherConfig(seed=5), demos=3)
+    steps = teacher.plan_steps(1)  # demo 0 first: plans are made in order
+    n = sum(1 for _ in zip(range(200), steps, strict=False))
+    assert n == 200 and teacher.planned == 1  # demo 0 done, demo 1 under way
+    plan = teacher.plan(1)  # finishes the half-made plan instead of starting again
+    assert teacher.planned == 2 and list(steps) == []
+    fresh = Teacher(config=TeacherConfig(seed=5), demos=3)
+    np.testing.assert_array_equal(plan.hand_table, fresh.plan(1).hand_table)
+    # One IK solve per step: a demonstration takes well over a hundred of them.
+    assert sum(1 for _ in fresh.plan_steps(2)) > 100
