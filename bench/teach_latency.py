@@ -778,7 +778,10 @@ async def _teach(port: int, demos: int, seed: int) -> tuple[Any, list[str], int]
                 lines.append("a node stopped early")
                 break
             te = teacher.teacher
-            if teacher.t0_ns is not None and te.starts and te.next_time > te.end_time + 0.5:
+            # end_time needs every plan: ask only once the node has made them all (asking
+            # earlier would plan the rest here, on the loop the teacher shares).
+            if (teacher.t0_ns is not None and te.planned == te.demos
+                    and te.next_time > te.end_time + 0.5):
                 break
         else:
             lines.append("timeout: the teacher did not finish")
@@ -814,7 +817,7 @@ def measure_tracking(demos: int, seed: int, log_dir: Path) -> dict[str, Any]:
                            "follow_goals": renewed + 1}
     if not te.feedback_log:
         return out | {"samples": 0}
-    t, err = np.array(te.feedback_log).T
+    t, err = te.feedback_log.arrays()
     during = np.array([te.active(float(x))[0] >= 0 for x in t])
     e = err[during]
     if not e.size:
