@@ -36,6 +36,7 @@ import re
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -199,7 +200,7 @@ class _Counters(Counters):
     and that add the sim thread's :class:`_RawOut` counts when read (so the 100 Hz streams
     take no lock per message)."""
 
-    def __init__(self, on_bad: Any, fold: Any) -> None:
+    def __init__(self, on_bad: Any, fold: Callable[[str], str]) -> None:
         super().__init__(fold)
         self._on_bad = on_bad
         self._raw: list[_RawOut] = []

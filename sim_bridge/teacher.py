@@ -820,16 +820,12 @@ class Teacher:
             steps = self._making.get(k)
             if steps is None:
                 steps = self._making[k] = self._plan(k)
-            try:
-                while True:
-                    next(steps)
-                    yield
-            except StopIteration as done:
-                if k not in self._plans:  # else another caller took these steps over and finished
-                    del self._making[k]
-                    self._plans[k] = done.value
-                    if k == len(self._durations):
-                        self._durations.append(done.value.duration)
+            plan = yield from steps
+            if k not in self._plans:  # else another caller took these steps over and finished
+                del self._making[k]
+                self._plans[k] = plan
+                if k == len(self._durations):
+                    self._durations.append(plan.duration)
 
     @property
     def planned(self) -> int:
