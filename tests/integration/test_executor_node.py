@@ -263,6 +263,9 @@ async def test_joint_states_stopping_mid_motion_faults_and_holds(bus) -> None:
         res = await probe.result(3.0)
         t_res = time.monotonic()
         _, fault = await asyncio.wait_for(probe.faults.get(), 1.0)
+        # The hold written at the fault precedes the result on another key and another
+        # subscriber: the result can be here first, so let the hold land before counting.
+        await asyncio.sleep(0.2)
         n = len(robot.commands)
         robot.frozen = False  # states come back: the arm must not move by itself
         await asyncio.sleep(0.5)
