@@ -127,8 +127,9 @@ def surely_finite(a: np.ndarray) -> bool:
     """True only when every element of the float array ``a`` is finite, in one numpy call:
     a dot product is NaN or inf when some element is, and also, rarely, when huge finite
     values overflow it. False therefore means "check exactly" (``finite_array``), or take a
-    path that handles non-finite values anyway. The hot paths' cheap test."""
-    flat = a.reshape(-1)
+    path that handles non-finite values anyway. The hot paths' cheap test (give it a flat
+    view made once to save the reshape)."""
+    flat = a if a.ndim == 1 else a.reshape(-1)
     return math.isfinite(flat.dot(flat))
 
 

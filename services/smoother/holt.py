@@ -70,6 +70,8 @@ class HoltFilter:
         # current), so nothing is copied back; every method reaches them through the views
         # _bind sets.
         self._zs = (np.zeros((3, *shape)), np.zeros((3, *shape)))
+        # The views of each array, made once: building six views a frame cost a fifth of it.
+        self._views = tuple(self._views_of(i) for i in (0, 1))
         self._bind(0)
         self._s.fill(np.nan)
         a, g = float(self._alpha[0, 0]), float(self._gamma[0, 0])
@@ -86,13 +88,16 @@ class HoltFilter:
         # frame with every joint measured can take the mask-free path.
         self._steady = False
 
+    def _views_of(self, i: int) -> tuple[np.ndarray, ...]:
+        """[S; b], S, b, y, y flat, z as (3, 3J), and the other array's [S; b] as (2, 3J)."""
+        z = self._zs[i]
+        return (z[:2], z[0], z[1], z[2], z[2].reshape(-1), z.reshape(3, -1),
+                self._zs[1 - i].reshape(3, -1)[:2])
+
     def _bind(self, i: int) -> None:
         """Make ``_zs[i]`` the current [S; b; y] (views into it) and the other the target."""
-        z = self._zs[i]
         self._cur = i
-        self._x, self._s, self._b, self._y = z[:2], z[0], z[1], z[2]
-        self._z2 = z.reshape(3, -1)
-        self._target = self._zs[1 - i].reshape(3, -1)[:2]
+        self._x, self._s, self._b, self._y, self._yflat, self._z2, self._target = self._views[i]
 
     @property
     def alpha(self) -> np.ndarray:
@@ -147,10 +152,14 @@ class HoltFilter:
         # masked path): about 1.5 µs of the budget.
         if (self._steady and t >= self._t_prev and t - self._t_prev <= self.max_gap
                 and getattr(y, "shape", None) == self._s.shape
-                and (states is None or np.count_nonzero(states) == self.n_joints)
-                and surely_finite(y)):
+                and (states is None or np.count_nonzero(states) == self.n_joints)):
+            # y goes into its slot first (the masked path reads its argument, not the slot),
+            # so the finiteness test runs on a flat view made once.
+            np.copyto(self._y, y)
+            if not surely_finite(self._yflat):
+                self._update_masked(float(t), np.asarray(y, dtype=np.float64), states)
+                return self._output(out)
             if self._m is not None:
-                np.copyto(self._y, y)
                 np.dot(self._m, self._z2, out=self._target)
                 self._bind(1 - self._cur)
             else:
