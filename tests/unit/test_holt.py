@@ -285,3 +285,29 @@ def test_property_masked_path_matches_reference(seed, alpha, gamma, lost):
         np.testing.assert_allclose(out[keep, 0], ref0, atol=1e-9)
         assert np.isfinite(out[keep[0]:, 0]).all()
     assert not math.isnan(float(out[-1, 1, 0]))
+
+
+def test_held_path_agrees_with_the_general_path():
+    """Frames with some joints unmeasured take the held path (one product, held joints put
+    back) once every joint runs; the general masked path must give the same, including
+    joints that come back after more than max_gap (which restart)."""
+    rng = np.random.default_rng(3)
+    n = 300
+    t = np.arange(n) / 30.0
+    y = np.cumsum(rng.normal(scale=0.01, size=(n, N_JOINTS, 3)), axis=0)
+    states = np.where(rng.random((n, N_JOINTS)) < 0.1, NOT_TRACKED, TRACKED)
+    y[rng.random((n, N_JOINTS)) < 0.03, 0] = np.nan
+    states[100:125, 4] = NOT_TRACKED  # 0.8 s away: a restart when it comes back
+    fast, general = HoltFilter(), HoltFilter()
+    general._update_held = lambda *args: False  # type: ignore[method-assign]
+    taken = []
+    held = fast._update_held
+    fast._update_held = lambda *args: taken.append(held(*args)) or taken[-1]  # type: ignore[method-assign]
+    for i in range(n):
+        a = fast.update(t[i], y[i], states[i])
+        b = general.update(t[i], y[i], states[i])
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12, err_msg=f"frame {i}")
+        np.testing.assert_array_equal(fast.fresh, general.fresh)
+        np.testing.assert_allclose(fast.forecast(2.0), general.forecast(2.0), rtol=0, atol=1e-12)
+    assert sum(taken) > n // 2  # the held path did run, and
+    assert not all(taken)  # it let the general path restart the joint that was away
