@@ -297,7 +297,8 @@ def bridge_bench(scene: str, seconds: float, repeats: int, trials: int) -> dict[
 
         def timed(fn: Callable[[], Timer]) -> dict[str, float]:
             t = fn()  # single-threaded: process CPU is the thread's
-            return {"steps": n, "wall_s": t.wall, "cpu_s": t.cpu, "thread_cpu_s": t.cpu}
+            return {"steps": n, "wall_s": t.wall, "cpu_s": t.cpu, "thread_cpu_s": t.cpu,
+                    "physics_s": t.wall}
 
         sim = Simulator(scene)  # for the Simulator-only peer of the moving bridge
 
@@ -333,12 +334,16 @@ def bridge_bench(scene: str, seconds: float, repeats: int, trials: int) -> dict[
         wall = np.array([r["wall_s"] for r in rs])
         cpu = np.array([r["cpu_s"] for r in rs])
         thread = np.array([r["thread_cpu_s"] for r in rs])
+        physics = np.array([r["physics_s"] for r in rs])
         rows.append({"case": name, "steps_per_s": float(np.median(steps / wall)),
                      "steps_per_s_best": float(np.max(steps / wall)),
                      "rtf": float(np.median(steps / wall)) * 1e-3,
                      "cpu_us_per_step": float(np.median(1e6 * cpu / steps)),
                      "sim_thread_cpu_us_per_step": float(np.median(1e6 * thread / steps)),
-                     "sim_thread_cpu_us_per_step_best": float(np.min(1e6 * thread / steps))})
+                     "sim_thread_cpu_us_per_step_best": float(np.min(1e6 * thread / steps)),
+                     # Wall time in the step call (for the peers: all of it), and the rest.
+                     "physics_us_per_step": float(np.median(1e6 * physics / steps)),
+                     "outside_physics_us_per_step": float(np.median(1e6 * (wall - physics) / steps))})
 
     def per_step(case: str, what: str) -> np.ndarray:
         return np.array([r[what] / r["steps"] for r in res[case]])
@@ -370,11 +375,15 @@ def print_bridge(b: dict) -> tuple[bool, bool]:
     print(f"\nsim_bridge node vs bare mj_step and Simulator - {b['seconds']:g} s simulated per case, "
           f"{b['repeats']} interleaved rounds, load {os.getloadavg()[0]:.2f}")
     print(f"{'case':<44}{'steps/s':>9}{'best':>9}{'RTF':>7}{'CPU us/step':>13}{'sim thread':>12}"
-          f"{'best':>7}")
+          f"{'best':>7}{'physics':>9}{'outside':>9}")
     for r in b["rows"]:
         print(f"{r['case']:<44}{r['steps_per_s']:>9.0f}{r['steps_per_s_best']:>9.0f}{r['rtf']:>7.2f}"
               f"{r['cpu_us_per_step']:>13.1f}{r['sim_thread_cpu_us_per_step']:>12.1f}"
-              f"{r['sim_thread_cpu_us_per_step_best']:>7.1f}")
+              f"{r['sim_thread_cpu_us_per_step_best']:>7.1f}{r['physics_us_per_step']:>9.1f}"
+              f"{r['outside_physics_us_per_step']:>9.1f}")
+    print("(physics: wall us per step inside the step call, MuJoCo plus the Simulator's rate "
+          "limiter for the bridge; outside: the rest of the loop, reading sensors and "
+          "publishing)")
     print("bridge overhead, cameras off (+ = slower / more CPU per step; best against best, "
           "then the median of per-round ratios):")
     labels = {"idle": "idle vs bare mj_step", "moving": "moving vs bare mj_step",

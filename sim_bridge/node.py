@@ -368,8 +368,9 @@ class SimBridgeNode(Node):
         self.robot: RobotInterface | None = None
         # Filled by the simulation thread; read by tests, logs and the benchmark.
         # cpu_s: the whole process (Zenoh's I/O threads too); thread_cpu_s: the sim thread.
+        # physics_s: wall time inside the simulator's step (MuJoCo and its rate limiter).
         self.stats: dict[str, float] = {"steps": 0, "wall_s": 0.0, "cpu_s": 0.0,
-                                        "thread_cpu_s": 0.0, "rtf": 0.0, "holds": 0,
+                                        "thread_cpu_s": 0.0, "physics_s": 0.0, "rtf": 0.0, "holds": 0,
                                         "controller_waits_expired": 0}
 
     def now_ns(self) -> int:
@@ -546,6 +547,7 @@ class SimBridgeNode(Node):
         self.log.info("simulating %s (seed %d) %s", c.scene, c.seed,
                       "as fast as possible" if c.fast else f"at {c.speed:g}x real time")
         step = 0
+        physics = 0.0  # wall seconds inside robot.step: what the loop costs beyond it shows
         while not self._halt.is_set() and (end is None or step < end):
             self._apply_commands(robot)
             if scripted:
@@ -553,7 +555,9 @@ class SimBridgeNode(Node):
             pacer.wait_until(step + TICK_STEPS)
             if lockstep:
                 self._wait_for_controller(robot, (t0_ns + step * STEP_NS) * 1e-9)
+            t_physics = time.perf_counter()
             robot.step(TICK_STEPS)
+            physics += time.perf_counter() - t_physics
             step += TICK_STEPS
             t_ns = t0_ns + step * STEP_NS
             self._sim_ns = t_ns
@@ -569,10 +573,11 @@ class SimBridgeNode(Node):
                 self.stats["steps"], self.stats["wall_s"] = step, meter.elapsed()
         wall = meter.elapsed()
         self.stats.update(steps=step, wall_s=wall, cpu_s=time.process_time() - cpu0,
-                          thread_cpu_s=time.thread_time() - thread0,
+                          thread_cpu_s=time.thread_time() - thread0, physics_s=physics,
                           rtf=step * STEP_S / wall if wall > 0 else 0.0)
-        self.log.info("simulated %.2f s in %.2f s wall: real-time factor %.2f",
-                      step * STEP_S, wall, self.stats["rtf"])
+        self.log.info("simulated %.2f s in %.2f s wall: real-time factor %.2f; sim thread CPU "
+                      "%.2f s, of which physics %.2f s", step * STEP_S, wall, self.stats["rtf"],
+                      self.stats["thread_cpu_s"], physics)
 
     def _apply_commands(self, robot: MujocoRobot) -> None:
         if self._commands.empty():  # the usual case: cheaper than get_nowait's exception
