@@ -6,7 +6,7 @@ import asyncio
 import contextlib
 import os
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 
 import zenoh
@@ -16,6 +16,15 @@ from services.runtime import Node, free_port  # noqa: F401 - re-exported for tes
 REPO = Path(__file__).resolve().parents[1]
 
 
+async def until(pred: Callable[[], object], timeout: float = 5.0) -> bool:
+    """Poll ``pred`` every 10 ms until it is true or ``timeout`` s pass; its last value. For
+    waiting on messages in flight instead of a fixed sleep (a loaded machine delays them)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        await asyncio.sleep(0.01)
+    return bool(pred())
 
 
 @contextlib.asynccontextmanager

@@ -19,7 +19,7 @@ from protocol import messages as m
 from protocol.arrays import NDArray
 from protocol.keys import Keys
 from services.runtime import BusConfig, Node, open_session
-from tests.helpers import running
+from tests.helpers import running, until
 
 
 class Talker(Node):
@@ -53,14 +53,6 @@ def _skeleton(x: float) -> m.SkeletonFrame:
                            states=NDArray.of(np.full(25, 2, np.uint8)))
 
 
-async def _until(pred, timeout: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        await asyncio.sleep(0.01)
-    return pred()
-
 
 async def test_typed_pub_sub_and_queryable(bus) -> None:
     listener, talker = Listener(bus=bus), Talker(bus=bus)
@@ -69,9 +61,11 @@ async def test_typed_pub_sub_and_queryable(bus) -> None:
             talker.cmd.put(m.TaskCommand(command=verb))
         for x in range(20):
             talker.skel.put(_skeleton(float(x)))
-        assert await _until(lambda: len(listener.commands) == 3)
+        assert await until(lambda: len(listener.commands) == 3)
         assert listener.commands == ["teach", "learn", "reproduce"]  # FIFO: in order, none lost
         key, latest = await asyncio.wait_for(listener.skeletons.get(), 2)
+        # The whole burst at the listener before draining, not only a fixed 0.1 s.
+        await until(lambda: listener.counters.msgs_in.get(talker.keys.skeleton_raw, 0) >= 20)
         await asyncio.sleep(0.1)
         # Latest-value: after a burst the newest frame is what a reader gets.
         while True:
@@ -94,7 +88,7 @@ async def test_garbage_payload_counted_and_node_survives(bus) -> None:
             talker.session.put(key, payload)
         await asyncio.sleep(0.2)
         talker.cmd.put(m.TaskCommand(command="teach"))
-        assert await _until(lambda: listener.commands == ["teach"])
+        assert await until(lambda: listener.commands == ["teach"])
         assert listener.counters.decode_errors[key] == 3
         health = listener.health()
         assert health.decode_errors[key] == 3 and "TaskCommand" in health.last_error
@@ -223,7 +217,7 @@ async def test_publisher_is_safe_from_several_threads(bus) -> None:
                 talker.cmd.put(m.TaskCommand(command="teach", skill=f"{t}-{i}-" + "x" * (i * 40)))
 
         await asyncio.gather(*(asyncio.to_thread(burst, t) for t in range(4)))
-        assert await _until(lambda: len(listener.skills) == 100, 5)
+        assert await until(lambda: len(listener.skills) == 100, 5)
     assert sorted(listener.skills) == sorted(f"{t}-{i}-" + "x" * (i * 40)
                                              for t in range(4) for i in range(25))
     assert talker.counters.msgs_out[talker.keys.task_cmd] == 100
@@ -245,13 +239,19 @@ async def test_latest_value_handler_gets_the_newest_of_a_burst(bus) -> None:
     listener, talker = LatestHandlerListener(bus=bus), Talker(bus=bus)
     async with running(listener, talker):
         talker.skel.put(_skeleton(-1.0))
-        assert await _until(lambda: listener.seen == [-1.0])
+        assert await until(lambda: listener.seen == [-1.0])
         time.sleep(0.3)  # blocks the loop (both nodes share it) while the burst goes out
         for x in range(10):
             talker.skel.put(_skeleton(float(x)))
-        time.sleep(0.3)  # the burst is decoded and queued on the Zenoh threads meanwhile
-        assert await _until(lambda: listener.seen[-1:] == [9.0])
+        # The burst is decoded and queued on the Zenoh threads meanwhile: wait (still blocking
+        # the loop) until all of it reached the listener, not only a fixed 0.3 s.
+        deadline = time.monotonic() + 5.0
+        while (listener.counters.msgs_in.get(talker.keys.skeleton_raw, 0) < 11
+               and time.monotonic() < deadline):
+            time.sleep(0.01)
+        time.sleep(0.3)
+        assert await until(lambda: listener.seen[-1:] == [9.0])
         await asyncio.sleep(0.1)
         assert listener.seen == [-1.0, 9.0]
         talker.skel.put(_skeleton(42.0))
-        assert await _until(lambda: listener.seen == [-1.0, 9.0, 42.0])
+        assert await until(lambda: listener.seen == [-1.0, 9.0, 42.0])

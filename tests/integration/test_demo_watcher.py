@@ -26,7 +26,11 @@ async def test_watcher_sees_every_transition_and_force_and_sends_commands(bus) -
     async with running(probe):
         watcher = await asyncio.to_thread(Watcher, bus)
         try:
-            await asyncio.sleep(0.5)  # routes settle
+            # running() did not include the watcher: wait for its routes, not a fixed 0.5 s.
+            for _ in range(1000):
+                if probe.status.matched and probe.endpoint.matched and watcher.cmd_pub.matched:
+                    break
+                await asyncio.sleep(0.01)
             probe.status.put(TaskStatus(state="idle", trigger="startup"))  # not a transition
             for state in ("teach/waiting", "teach/armed"):
                 probe.status.put(TaskStatus(state=state, trigger="x"))

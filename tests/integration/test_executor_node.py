@@ -222,6 +222,8 @@ async def test_goal_result_round_trip_preemption_and_stop(bus) -> None:
         first, second = await probe.result(), await probe.result()
         assert (first.goal_id, first.success, first.cause) == ("g2", False, "preempted by stop")
         assert (second.goal_id, second.success) == ("g3", True)
+        # Commands sent before the stop travel on another key: they may land after the results.
+        await asyncio.sleep(0.2)
         t_stop = time.monotonic()
         assert robot.gripper == ["open"]  # approach opens the gripper first
         q_stop = robot.q[:7].copy()

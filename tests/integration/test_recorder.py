@@ -19,7 +19,7 @@ from protocol.messages import CameraFrame, Header, SkeletonFrame, TaskCommand
 from services.recorder.mcap_io import read_recording
 from services.recorder.node import RecorderConfig, RecorderNode, ReplayConfig, ReplayNode
 from services.runtime import Node
-from tests.helpers import running
+from tests.helpers import running, until
 
 
 class Source(Node):
@@ -64,6 +64,10 @@ async def test_record_then_replay_gives_equal_messages(bus, tmp_path) -> None:
         for kind, msg in outgoing:
             getattr(source, kind).put(msg)  # stamps the header in place
             await asyncio.sleep(0.01)
+        k = source.keys
+        keys = (k.task_cmd, k.skeleton_raw, k.camera("head_camera", "rgb"))
+        # All 11 at the recorder before stopping it, not only a fixed 0.5 s.
+        await until(lambda: sum(recorder.counters.msgs_in.get(k, 0) for k in keys) >= 11)
         await asyncio.sleep(0.5)
     recorded = [r for r in read_recording(path) if "/health/" not in r.key]
     assert len(recorded) == 11
@@ -83,7 +87,8 @@ async def test_record_then_replay_gives_equal_messages(bus, tmp_path) -> None:
     sink = Sink(bus=bus)
     async with running(sink):
         code = await replay.run(install_signals=False)
-        await asyncio.sleep(0.3)
+        await until(lambda: len(sink.got) >= len(sent))  # not a fixed 0.3 s: some may be in flight
+        await asyncio.sleep(0.1)
     assert code == 0
     # Order holds per key (each key has its own subscriber); compare key by key.
     for key in {r.key for r in recorded}:
@@ -104,10 +109,14 @@ async def test_replay_keeps_relative_timing(bus, tmp_path) -> None:
     async with running(sink):
         sink.got = _Stamping(arrivals)  # type: ignore[assignment]
         await ReplayNode(ReplayConfig(input=str(path), speed=2.0), bus).run(install_signals=False)
-        await asyncio.sleep(0.2)
+        await until(lambda: len(arrivals) >= 3)  # not a fixed 0.2 s: the last may be in flight
+        await asyncio.sleep(0.1)
     gaps = np.diff(arrivals)
     assert len(arrivals) == 3
-    np.testing.assert_allclose(gaps, 0.2, atol=0.08)  # 0.4 s apart recorded, at speed 2
+    # About 0.4 s apart as recorded (receive times, load included), replayed at speed 2.
+    recorded = np.diff([r.log_time_ns for r in read_recording(path)]) * 1e-9
+    assert np.all(np.abs(recorded - 0.4) < 0.2), recorded
+    np.testing.assert_allclose(gaps, recorded / 2, atol=0.08)
 
 
 class _Stamping(list):
@@ -126,8 +135,10 @@ def test_sigkilled_recorder_leaves_readable_file(port, tmp_path) -> None:
     pub = None
     try:
         time.sleep(2.5)
+        # --wait 10: publish once the recorder subscribes (a loaded machine starts it slowly).
         pub = subprocess.Popen([sys.executable, "-m", "services.cli", "pub", "task/cmd", "TaskCommand",
-                                '{"command": "teach"}', "--port", str(port), "--repeat", "50"])
+                                '{"command": "teach"}', "--port", str(port), "--repeat", "50",
+                                "--wait", "10"])
         pub.wait(20)
         time.sleep(2.2)  # > one flush period after the last message
         os.kill(rec.pid, signal.SIGKILL)
@@ -153,6 +164,10 @@ async def test_camera_frames_are_thinned_by_stamp_everything_else_kept(bus, tmp_
                                        data=bytes(6), fx=1, fy=1, cx=0, cy=0))
             source.cmd.put(TaskCommand(command="teach", skill=str(i)))
             await asyncio.sleep(0.005)
+        # All 60 at the recorder before counting, not a fixed 0.3 s: some may be in flight.
+        rgb_key, cmd_key = source.keys.camera("head_camera", "rgb"), source.keys.task_cmd
+        await until(lambda: recorder.counters.msgs_in.get(rgb_key, 0) >= 30
+                     and recorder.counters.msgs_in.get(cmd_key, 0) >= 30)
         await asyncio.sleep(0.3)
         skipped = recorder.camera_skipped
     rec = list(read_recording(path))

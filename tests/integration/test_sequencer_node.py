@@ -32,7 +32,7 @@ from services.runtime import Node
 from sim_bridge.cameras import matrix_to_quat, to_camera
 from statemachine.hsm import ACTION_FOR_STATE
 from statemachine.node import SequencerConfig, SequencerNode, kinect_to_base
-from tests.helpers import running
+from tests.helpers import running, until
 
 STEPS = list(ACTION_FOR_STATE)
 STEP_ACTIONS = list(ACTION_FOR_STATE.values())
@@ -245,6 +245,7 @@ def assert_chained(statuses: list[TaskStatus]) -> None:
         assert after.previous == before.state, (before, after)
 
 
+
 async def reproduce(probe: Probe, after: int = 0) -> None:
     probe.send("reproduce")
     await probe.wait_state("reproduce/pick/locate", after=after)
@@ -384,6 +385,8 @@ async def test_pause_holds_and_resume_restarts_the_step(bus) -> None:
         probe.send("pause")
         paused = await probe.wait_state("paused")
         await probe.wait_goal("hold", after=6)
+        # The probe saw the transport goal; the fake executor, another subscriber, may not yet.
+        assert await until(lambda: executor.withheld)
         executor.reply(executor.withheld[0])  # the cancelled step's late result
         await asyncio.sleep(0.3)
         assert probe.states[-1] == "paused"
@@ -515,7 +518,8 @@ async def test_step_timeout_in_wall_time_and_in_sim_time(bus) -> None:
     async with running(probe, executor, seq):
         await reproduce(probe)
         fault = await probe.wait_state("fault")
-        wall = probe.stamps[1] - probe.stamps[0]
+        # By the sequencer's stamps: arrival times add delivery delays to either end.
+        wall = (probe.statuses[1].header.stamp_ns - probe.statuses[0].header.stamp_ns) * 1e-9
         probe.send("reset")
         await probe.wait_state("idle")
         executor.script["locate"] = [(True, "")]
@@ -597,16 +601,16 @@ async def test_status_is_repeated_for_late_joiners_and_bad_commands_are_refused(
     async with running(early, seq):
         late = Probe(bus)
         async with running(late, settle_s=0.1):
-            for _ in range(100):
-                if late.repeats:
-                    break
-                await asyncio.sleep(0.01)
+            # running() waits only for routes among its own nodes: also wait for late -> seq.
+            await until(lambda: bool(late.repeats) and late.cmd.matched)
             late.send("resume")  # nothing to resume in idle
             for _ in range(100):
                 if late.faults:
                     break
                 await asyncio.sleep(0.01)
             late.send("teach", skill="juggling")
+            # Wait for the refusal rather than a fixed 0.2 s: it may still be in flight.
+            await until(lambda: len(late.faults) >= 2)
             await asyncio.sleep(0.2)
     assert late.repeats and late.repeats[0].state == "idle"
     assert late.repeats[0].trigger == "startup"
