@@ -87,10 +87,10 @@ class HoltFilter:
         # True while every joint has level and trend and all were measured at _t_prev, so a
         # frame with every joint measured can take the mask-free path.
         self._steady = False
-        # True while every joint has level and trend (held ones too): a frame with some
-        # joints unmeasured can then take the held path (one matrix product for all, then
-        # the held joints' level and trend put back), once the uniform factors allow it.
-        self._all_running = False
+        # Joints without level and trend yet (fewer than 2 measurements since a restart):
+        # while every measured joint has them, a frame with some joints unmeasured takes
+        # the held path (uniform factors: one product for all, the held ones put back).
+        self._not_running = np.ones(n_joints, dtype=bool)
 
     def _views_of(self, i: int) -> tuple[np.ndarray, ...]:
         """[S; b], S, b, y, y flat, z as (3, 3J), and the other array's [S; b] as (2, 3J)."""
@@ -144,7 +144,7 @@ class HoltFilter:
         self._last_t[sel] = -np.inf
         self._fresh[sel] = False
         self._steady = False
-        self._all_running = False
+        self._not_running[sel] = True
 
     def update(self, t: float, positions: np.ndarray, states: np.ndarray | None = None,
                out: np.ndarray | None = None) -> np.ndarray:
@@ -175,18 +175,19 @@ class HoltFilter:
                 self._x += self._d  # S_t = f + alpha*e, b_t = b_{t-1} + gamma*alpha*e
             self._t_prev = t  # _last_t is filled lazily when the steady run ends
             return self._output(out)
-        if (self._all_running and self._m is not None and t >= self._t_prev
+        if (self._m is not None and t >= self._t_prev
                 and getattr(y, "shape", None) == self._s.shape and self._update_held(t, y, states)):
             return self._output(out)
         self._update_masked(float(t), np.asarray(y, dtype=np.float64), states)
         return self._output(out)
 
     def _update_held(self, t: float, y: np.ndarray, states: np.ndarray | None) -> bool:
-        """Every joint running, some unmeasured (an occluded hand): the fast path's product
-        for all joints, then the unmeasured ones' level and trend copied back from the other
-        array (columns of the product are independent, so their NaN touches nothing else).
-        False, with nothing changed but the lazily kept times, when a measured joint has
-        been away too long and must restart: the general path does that."""
+        """Some joints unmeasured (an occluded hand, feet behind the table), every measured
+        one running: the fast path's product for all joints, then the unmeasured ones'
+        level and trend copied back from the other array (columns of the product are
+        independent, so their NaN touches nothing else). False, with nothing changed but
+        the lazily kept times, when a measured joint must (re)start (too few measurements,
+        or away too long): the general path does that."""
         if states is not None:
             states = np.asarray(states)
             if states.shape != (self.n_joints,):
@@ -200,7 +201,7 @@ class HoltFilter:
         if self._steady:
             self._last_t.fill(self._t_prev)  # every joint was measured at _t_prev
             self._steady = False
-        if np.count_nonzero(valid & (t - self._last_t > self.max_gap)):
+        if np.count_nonzero(valid & (self._not_running | (self._last_t < t - self.max_gap))):
             return False
         old = self._x
         np.dot(self._m, self._z2, out=self._target)
@@ -209,6 +210,8 @@ class HoltFilter:
         self._last_t[valid] = t
         self._fresh = valid
         self._t_prev = t
+        # Every joint measured after all: the next frame may take the fast path.
+        self._steady = np.count_nonzero(valid) == self.n_joints
         return True
 
     def _output(self, out: np.ndarray | None) -> np.ndarray:
@@ -262,7 +265,7 @@ class HoltFilter:
         self._fresh = valid
         self._t_prev = t
         self._steady = np.count_nonzero(run) == self.n_joints
-        self._all_running = self._steady or np.count_nonzero(count >= 2) == self.n_joints
+        np.less(count, 2, out=self._not_running)
 
     def forecast(self, k: float = 1.0) -> np.ndarray:
         """k-step-ahead forecast S_t + k*b_t (eq. 4.13), e.g. k = latency / frame period.

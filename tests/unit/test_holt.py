@@ -298,6 +298,7 @@ def test_held_path_agrees_with_the_general_path():
     states = np.where(rng.random((n, N_JOINTS)) < 0.1, NOT_TRACKED, TRACKED)
     y[rng.random((n, N_JOINTS)) < 0.03, 0] = np.nan
     states[100:125, 4] = NOT_TRACKED  # 0.8 s away: a restart when it comes back
+    states[:, 20] = NOT_TRACKED  # never seen (a foot behind the table)
     fast, general = HoltFilter(), HoltFilter()
     general._update_held = lambda *args: False  # type: ignore[method-assign]
     taken = []
@@ -311,3 +312,10 @@ def test_held_path_agrees_with_the_general_path():
         np.testing.assert_allclose(fast.forecast(2.0), general.forecast(2.0), rtol=0, atol=1e-12)
     assert sum(taken) > n // 2  # the held path did run, and
     assert not all(taken)  # it let the general path restart the joint that was away
+    assert np.isnan(fast.level[20]).all()  # the joint never seen reads NaN
+    # Once every joint is measured (the new one initialised), the fast path takes over.
+    for i in range(3):
+        fast.update(t[-1] + (i + 1) / 30.0, y[-1], np.full(N_JOINTS, TRACKED))
+    taken.clear()
+    fast.update(t[-1] + 4 / 30.0, y[-1], np.full(N_JOINTS, TRACKED))
+    assert fast._steady and taken == []
