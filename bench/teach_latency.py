@@ -873,7 +873,10 @@ def report(rows: list[dict[str, Any]], tracking: dict[str, Any] | None) -> None:
               + " + ".join(f"{k} {v:.0f}" for k, v in cpu.items() if k != "map_frame alone")
               + f" (of which map_frame {cpu['map_frame alone']:.0f})")
         us, us_min = r["smoother_update_us"], r["smoother_update_min_us"]
-        print(f"smoother cost: Holt update {cpu['Holt update']:.2f} us CPU/frame; "
+        # The CPU row also takes the decoded message's two NDArray -> numpy views and runs
+        # on frames fresh from the decoder (smoother_cost.py reuses warm arrays).
+        print(f"smoother cost: Holt update {cpu['Holt update']:.2f} us CPU/frame (with the "
+              f"message's numpy views); "
               f"bench/smoother_cost.py ({SMOOTHER_CASE}, wall time) median {us:.2f}, min "
               f"{us_min:.2f} us; target <= {TARGET_SMOOTHER_US:g} us: "
               f"{verdict(cpu['Holt update'] <= TARGET_SMOOTHER_US)} (CPU), "
