@@ -5,7 +5,9 @@ occasional dropped frame) and the person's true body and block (``sim/puppet``, 
 for the simulator's puppet; listens to ``robot/{arm}/endpoint`` to correct its arm when the
 robot lags or lands off. Frames are paced and stamped by the sim ``clock`` when one arrives
 within ``clock_wait_s`` (so a run faster than real time gives the same stamps), else by the
-wall clock. After ``demos`` demonstrations it stands at rest (still publishing, so a robot
+wall clock; a sim clock that only shows up later (a simulator slow to start) is taken over
+if no demonstration has begun yet, since perception stamps its detections by it and the
+sequencer pairs them with the frames by stamp. After ``demos`` demonstrations it stands at rest (still publishing, so a robot
 following it holds still) until stopped.
 """
 
@@ -51,7 +53,7 @@ class TeacherNodeConfig(NodeConfig):
     w1: float = DEFAULT_W1  # the mapper's fixed W1 (must match the mapper node)
     camera_position: list[float] = field(default_factory=lambda: list(HEAD_CAMERA_POSITION))  # Kinect (head camera optical frame) position, base frame
     camera_orientation: list[float] = field(default_factory=lambda: list(HEAD_CAMERA_ORIENTATION))  # its quaternion w, x, y, z
-    clock_wait_s: float = 1.0  # wait this long for a sim clock before pacing by the wall clock
+    clock_wait_s: float = 10.0  # wait this long for a sim clock before pacing by the wall clock (a simulator takes seconds to load, more on a busy machine)
     body_id: int = 1  # Kinect body id in the frames
     plan_slice_ms: float = 5.0  # planning the next demonstration runs between frames in slices of about this (ms)
 
@@ -108,6 +110,7 @@ class TeacherNode(Node):
         self._clock_ns: int | None = None
         self._clock_event = asyncio.Event()
         self._reported = 0
+        self._warned_late_clock = False
 
     async def setup(self) -> None:
         self._clock_event = asyncio.Event()
@@ -156,6 +159,8 @@ class TeacherNode(Node):
                       self.config.demos, self.config.seed, "sim" if self.sim_clock else "wall",
                       "on" if self.config.closed_loop else "off")
         while True:
+            if not self.sim_clock and self._clock_ns is not None:
+                self._late_clock(started)
             await self._wait_until(self.stamp_of(self.teacher.next_time))
             frame = self.teacher.step()
             self._publish(frame)
@@ -171,6 +176,26 @@ class TeacherNode(Node):
                         break  # the rest after the next frame
                 else:
                     ahead = None
+
+    def _late_clock(self, started: int) -> None:
+        """A sim clock arrived after the teacher began on the wall clock. Before the first
+        demonstration, carry on on it (teacher time continues where it was, so only the
+        stamps change: downstream filters restart on the jump); once one has begun, stay on
+        the wall clock (a jump mid-demonstration would break it up) and say why segmenting
+        by sim-stamped detections will not work."""
+        if started >= 0:
+            if not self._warned_late_clock:
+                self._warned_late_clock = True
+                self.log.warning("a sim clock appeared after the demonstrations began on the "
+                                 "wall clock: frames stay wall-stamped, so detections stamped "
+                                 "by the sim will not pair with them; raise clock_wait_s")
+            return
+        assert self.t0_ns is not None and self._clock_ns is not None
+        now_s = (time.time_ns() - self.t0_ns) * 1e-9
+        self.t0_ns = self._clock_ns - int(round(now_s * 1e9))
+        self.sim_clock = True
+        self.log.warning("a sim clock appeared %.1f s after the start (clock_wait_s %g): "
+                         "stamping by it from now on", now_s, self.config.clock_wait_s)
 
     async def _wait_until(self, stamp_ns: int) -> None:
         if not self.sim_clock:

@@ -155,6 +155,13 @@ class StampPairer:
         in the Kinect frame unless ``in_base``; returns the frames now complete, oldest first."""
         frame = _Frame(int(stamp_ns), None if hand is None else np.asarray(hand, dtype=float),
                        in_base)
+        newest = self._newest_frame_ns
+        if newest is not None and frame.stamp_ns < newest - self.config.max_wait_s * 1e9:
+            # The frames' clock went back (a restarted or looping source, a teacher moving
+            # to the sim clock): frames still buffered belong to the old clock and the wait
+            # is counted from the new one. Detections are on their own clock: kept.
+            self._frames.clear()
+            self._newest_frame_ns = self._last_hand = None
         self._frames.append(frame)
         if self._newest_frame_ns is None or frame.stamp_ns > self._newest_frame_ns:
             self._newest_frame_ns = frame.stamp_ns

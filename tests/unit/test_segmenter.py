@@ -429,6 +429,18 @@ def test_a_frame_waits_for_the_next_detection_and_gets_the_block_interpolated() 
     assert np.allclose(f1.hand, HOME) and p.waiting == 0
 
 
+def test_frames_whose_clock_goes_back_start_over_and_still_wait_for_their_detection() -> None:
+    """A source whose stamps jump back (a restarted one, a teacher moving from the wall
+    clock to the sim clock) must not have its new frames released unpaired because an old
+    stamp is far ahead; detections, on their own clock, are kept."""
+    p = StampPairer()
+    see(p, 0, [A])
+    assert frame(p, 10_000_000) == [] and p.waiting == 1  # a wall-clock stamp, far ahead
+    assert frame(p, 40) == [] and p.waiting == 1  # back on the detections' clock: it waits
+    [f] = see(p, 80, [A + [0.08, 0.0, 0.0]])
+    assert f.stamp_ns == 40 * MS and np.allclose(f.obj, A + [0.04, 0.0, 0.0])
+
+
 def test_without_a_later_detection_a_frame_goes_after_max_wait_with_the_nearest() -> None:
     p = StampPairer(PairingConfig(max_wait_s=0.1))
     see(p, 0, [A])
