@@ -150,11 +150,16 @@ class Net:
         the pid is that of ``ip`` become the command itself."""
         h = self.hosts[host]
         r = shlex.quote(str(h.root))
+        # The mounts hold a per-host lock: two processes starting on one host at once (its
+        # `lfd up` and its monitor) mounting over the same work dirs failed with ENOENT
+        # ("special device lfd-var does not exist") when they raced.
         script = (
+            f"exec 9>{r}/mount.lock && flock 9 && "
             f"mount -t overlay lfd-etc -o lowerdir=/etc,upperdir={r}/etc.upper,"
             f"workdir={r}/etc.work /etc && "
             f"mount -t overlay lfd-var -o lowerdir=/var/lib,upperdir={r}/var.upper,"
             f"workdir={r}/var.work /var/lib && "
+            f"flock -u 9 && exec 9>&- && "
             f"cd {shlex.quote(str(cwd or h.cwd))} && exec \"$@\"")
         return ["ip", "netns", "exec", h.ns, "sh", "-c", script, "sh", *argv]
 
