@@ -7,8 +7,8 @@ robot lags or lands off. Frames are paced and stamped by the sim ``clock`` when 
 within ``clock_wait_s`` (so a run faster than real time gives the same stamps), else by the
 wall clock; a sim clock that only shows up later (a simulator slow to start) is taken over
 if no demonstration has begun yet, since perception stamps its detections by it and the
-sequencer pairs them with the frames by stamp. After ``demos`` demonstrations it stands at rest (still publishing, so a robot
-following it holds still) until stopped.
+sequencer pairs them with the frames by stamp. After ``demos`` demonstrations it stands at
+rest (still publishing, so a robot following it holds still) until stopped.
 """
 
 from __future__ import annotations

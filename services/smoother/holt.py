@@ -158,23 +158,22 @@ class HoltFilter:
         if (self._steady and t >= self._t_prev and t - self._t_prev <= self.max_gap
                 and getattr(y, "shape", None) == self._s.shape
                 and (states is None or np.count_nonzero(states) == self.n_joints)):
-            # y goes into its slot first (the masked path reads its argument, not the slot),
-            # so the finiteness test runs on a flat view made once.
+            # y goes into its slot first (the other paths read their argument, not the
+            # slot), so the finiteness test runs on a flat view made once.
             self._y[...] = y  # item assignment: cheaper than np.copyto for 25x3
-            if not surely_finite(self._yflat):
-                self._update_masked(float(t), np.asarray(y, dtype=np.float64), states)
+            if surely_finite(self._yflat):
+                if self._m is not None:
+                    np.dot(self._m, self._z2, out=self._target)
+                    self._bind(1 - self._cur)
+                else:
+                    s, e = self._s, self._e
+                    s += self._b  # s holds the forecast f = S_{t-1} + b_{t-1}
+                    np.subtract(y, s, out=e)
+                    np.multiply(self._k, e, out=self._d)
+                    self._x += self._d  # S_t = f + alpha*e, b_t = b_{t-1} + gamma*alpha*e
+                self._t_prev = t  # _last_t is filled lazily when the steady run ends
                 return self._output(out)
-            if self._m is not None:
-                np.dot(self._m, self._z2, out=self._target)
-                self._bind(1 - self._cur)
-            else:
-                s, e = self._s, self._e
-                s += self._b  # s holds the forecast f = S_{t-1} + b_{t-1}
-                np.subtract(y, s, out=e)
-                np.multiply(self._k, e, out=self._d)
-                self._x += self._d  # S_t = f + alpha*e, b_t = b_{t-1} + gamma*alpha*e
-            self._t_prev = t  # _last_t is filled lazily when the steady run ends
-            return self._output(out)
+            # A coordinate is not finite: the paths below hold that joint as unmeasured.
         if (self._m is not None and t >= self._t_prev
                 and getattr(y, "shape", None) == self._s.shape and self._update_held(t, y, states)):
             return self._output(out)

@@ -53,7 +53,6 @@ def _skeleton(x: float) -> m.SkeletonFrame:
                            states=NDArray.of(np.full(25, 2, np.uint8)))
 
 
-
 async def test_typed_pub_sub_and_queryable(bus) -> None:
     listener, talker = Listener(bus=bus), Talker(bus=bus)
     async with running(listener, talker):
