@@ -9,8 +9,9 @@ processes) and written out when it stops. Stages, per frame:
 
 - ``transfer in``: put here -> the node's Zenoh callback has the payload;
 - ``decode``: msgpack -> validated SkeletonFrame (on the Zenoh thread);
-- ``hand-off``: Zenoh thread -> the node's asyncio loop runs the handler
-  (``call_soon_threadsafe``: a thread wake-up);
+- ``hand-off``: decoded -> the handler starts. The smoother subscribes ``inline``: with its
+  loop idle the Zenoh thread runs the handler itself (a few µs); with the loop busy the
+  message goes to the loop (``call_soon_threadsafe``: a thread wake-up);
 - ``compute``: Holt update and building the output message;
 - ``publish``: stamping, encoding, ``put``;
 - ``transfer out``: put returned -> this process's callback has the frame.
@@ -26,7 +27,6 @@ bench/results/hop_breakdown.json.
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import os
 import random
@@ -51,22 +51,28 @@ def node_main(port: int, out: Path) -> int:
     """The smoother node with stamps around each stage of its receive-to-publish path."""
     from protocol import codec
     from services import runtime
-    from services.runtime import BusConfig
+    from services.runtime import BusConfig, run_node
     from services.smoother.node import SmootherNode
 
     stamps: dict[int, dict[str, int]] = {}
-    decode = codec.decode
+    decoder = codec.decoder
 
     class StampedCodec:  # what runtime.py calls on the Zenoh thread
         DecodeError = codec.DecodeError
         encode_into = staticmethod(codec.encode_into)
+        decode = staticmethod(codec.decode)
 
         @staticmethod
-        def decode(payload: bytes, cls: type, key: str = "") -> Any:
-            t0 = time.perf_counter_ns()
-            msg = decode(payload, cls, key)
-            stamps[msg.header.seq] = {"cb": t0, "decoded": time.perf_counter_ns()}
-            return msg
+        def decoder(cls: type, key: str = "") -> Any:
+            decode_bytes = decoder(cls, key)
+
+            def stamped(payload: bytes) -> Any:
+                t0 = time.perf_counter_ns()
+                msg = decode_bytes(payload)
+                stamps[msg.header.seq] = {"cb": t0, "decoded": time.perf_counter_ns()}
+                return msg
+
+            return stamped
 
     runtime.codec = StampedCodec  # type: ignore[assignment]
     on_frame, put = SmootherNode.on_frame, runtime.Publisher.put
@@ -88,7 +94,7 @@ def node_main(port: int, out: Path) -> int:
     runtime.Publisher.put = stamped_put  # type: ignore[method-assign]
     node = SmootherNode(bus=BusConfig(port=port))
     try:
-        return asyncio.run(node.run())
+        return run_node(node.run())
     finally:
         out.write_text(json.dumps({str(k): v for k, v in stamps.items() if len(v) == 5}))
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import base64
 import re
+from collections.abc import Callable
 from typing import Any, TypeVar
 
 import msgspec
@@ -62,16 +63,27 @@ def decode(payload: bytes | bytearray | memoryview, cls: type[T], key: str = "")
     """
     if type(payload) is not bytes:
         payload = bytes(payload)
+    return decoder(cls, key)(payload)
+
+
+def decoder(cls: type[T], key: str = "") -> Callable[[bytes], T]:
+    """``decode`` for one type and key, made once: immutable ``bytes`` in (see ``decode``),
+    the message out or DecodeError (for a subscriber's per-message path)."""
     dec = _decoders.get(cls)
     if dec is None:
         dec = _decoders[cls] = msgspec.msgpack.Decoder(cls)
-    try:
-        return dec.decode(payload)
-    except msgspec.ValidationError as err:
-        field, reason = _split_error(err)
-        raise DecodeError(key, cls.__name__, field, reason) from None
-    except (msgspec.DecodeError, ValueError, TypeError, OverflowError) as err:
-        raise DecodeError(key, cls.__name__, "", f"not a msgpack message ({err})") from None
+    raw = dec.decode
+
+    def decode_bytes(payload: bytes) -> T:
+        try:
+            return raw(payload)
+        except msgspec.ValidationError as err:
+            field, reason = _split_error(err)
+            raise DecodeError(key, cls.__name__, field, reason) from None
+        except (msgspec.DecodeError, ValueError, TypeError, OverflowError) as err:
+            raise DecodeError(key, cls.__name__, "", f"not a msgpack message ({err})") from None
+
+    return decode_bytes
 
 
 def message_type(name: str) -> type[Message]:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import asyncio
 import importlib
 import json
 import logging
@@ -14,7 +13,7 @@ from pathlib import Path
 from protocol import codec
 from protocol.keys import Keys
 from services import config as cfg
-from services.runtime import BusConfig, anchor_is_up, open_session
+from services.runtime import BusConfig, anchor_is_up, open_session, run_node
 
 log = logging.getLogger("lfd")
 
@@ -117,7 +116,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     except cfg.ConfigError as err:
         print(f"lfd run {args.node}: {err}", file=sys.stderr)
         return 2
-    return asyncio.run(cls(node_cfg, bus).run())
+    return run_node(cls(node_cfg, bus).run())
 
 
 def manifest_specs(path: str, host: str) -> tuple[list, list[str]]:
@@ -352,7 +351,7 @@ def _run_node(node_kind: str, table: dict, args: argparse.Namespace) -> int:
     except cfg.ConfigError as err:
         print(f"lfd {node_kind}: {err}", file=sys.stderr)
         return 2
-    return asyncio.run(cls(node_cfg, bus).run())
+    return run_node(cls(node_cfg, bus).run())
 
 
 def cmd_record(args: argparse.Namespace) -> int:

@@ -15,7 +15,6 @@ through the bus and the learner's store, as it would between two sessions.
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import math
 import queue
@@ -30,7 +29,15 @@ import numpy as np
 import zenoh
 
 from protocol import messages as m
-from services.runtime import DEFAULT_PORT, BusConfig, Node, anchor_is_up, free_port, open_session
+from services.runtime import (
+    DEFAULT_PORT,
+    BusConfig,
+    Node,
+    anchor_is_up,
+    free_port,
+    open_session,
+    run_node,
+)
 from services.supervisor import ChildProcess, ChildSpec, exit_on_sigterm, run_command, stop_all
 
 SPARE_DEMOS = 2  # demonstrations the teacher gives beyond those asked for
@@ -102,7 +109,7 @@ class Watcher(Node):
             time.sleep(0.01)
 
     def _serve(self) -> None:
-        asyncio.run(self.run(install_signals=False))
+        run_node(self.run(install_signals=False))
 
     async def setup(self) -> None:
         k = self.keys

@@ -5,6 +5,13 @@ loop never sees a bad payload) and hand the message to the loop with
 ``loop.call_soon_threadsafe``: that is the one bridge between the two worlds.
 Sensor keys land in latest-value buffers (a stale frame is worth nothing),
 command and event keys in FIFO queues (none may be lost).
+
+A subscription declared ``inline`` skips the hand-over when it can: on a
+:class:`GatedEventLoop` (what ``lfd`` runs nodes on, see :func:`run_node`) the Zenoh
+thread runs the handler itself while the loop sleeps in ``select``. The loop holds a
+gate at every other moment, so a handler never runs while loop code does: the node's
+state is touched by one thread at a time, as with the hand-over, and one thread
+wake-up (about 100 us on an idle machine) is saved per message.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ import json
 import logging
 import os
 import resource
+import selectors
 import signal
 import socket
 import threading
@@ -113,6 +121,65 @@ def open_session(bus: BusConfig, *, take_anchor: bool = True) -> zenoh.Session:
     return zenoh.open(zenoh_config(bus, ["tcp/127.0.0.1:0"], [anchor]))
 
 
+# --------------------------------------------------------------------------- the gated loop
+
+class _GatedSelector(selectors.DefaultSelector):  # type: ignore[misc,valid-type]
+    """The loop's selector: opens the gate while the loop sleeps, closes it on waking."""
+
+    def __init__(self, gate: threading.Lock) -> None:
+        super().__init__()
+        self._gate = gate
+
+    def select(self, timeout: float | None = None) -> list[Any]:
+        if timeout is not None and timeout <= 0:
+            return super().select(timeout)  # callbacks are ready: the loop is not idle
+        self._gate.release()
+        try:
+            return super().select(timeout)
+        finally:
+            self._gate.acquire()
+
+
+class GatedEventLoop(asyncio.SelectorEventLoop):
+    """An event loop another thread may borrow while it sleeps (``run_while_idle``).
+
+    The gate is held by the loop's thread except while it waits in ``select`` with
+    nothing ready to run, so whatever runs through ``run_while_idle`` never overlaps
+    a callback or a task step of this loop.
+    """
+
+    def __init__(self) -> None:
+        self.gate = threading.Lock()
+        self.gate.acquire()  # held until the loop first sleeps
+        super().__init__(selector=_GatedSelector(self.gate))
+
+    def run_while_idle(self, fn: Callable[..., None], *args: Any) -> bool:
+        """Run ``fn(*args)`` now, on the calling thread, if the loop is asleep; False (and
+        nothing run) if it is busy. ``fn`` sees this loop as the running one, so it may
+        set events and futures or create tasks; the loop is woken if it did."""
+        if not self.gate.acquire(blocking=False):
+            return False
+        # Private, but stable since 3.4: the loop's ready queue and timer heap tell
+        # whether fn scheduled anything; the loop sleeps on until woken if so.
+        ready, timers = len(self._ready), len(self._scheduled)  # type: ignore[attr-defined]
+        outer = asyncio.events._get_running_loop()  # the calling thread's own loop, if any
+        asyncio.events._set_running_loop(self)
+        try:
+            fn(*args)
+        finally:
+            asyncio.events._set_running_loop(outer)
+            if len(self._ready) != ready or len(self._scheduled) != timers:  # type: ignore[attr-defined]
+                self._write_to_self()  # type: ignore[attr-defined]
+            self.gate.release()
+        return True
+
+
+def run_node(main: Awaitable[Any]) -> Any:
+    """``asyncio.run`` on a :class:`GatedEventLoop`: how ``lfd`` runs nodes."""
+    with asyncio.Runner(loop_factory=GatedEventLoop) as runner:
+        return runner.run(main)  # type: ignore[arg-type]
+
+
 # --------------------------------------------------------------------------- inboxes
 
 Delivery = Literal["latest", "fifo"]
@@ -202,14 +269,19 @@ class Counters:
         return folded
 
     def incoming(self, key: str) -> None:
-        key = self.counted(key)
-        with self._lock:
-            self.msgs_in[key] = self.msgs_in.get(key, 0) + 1
+        self.incoming_counted(self.counted(key))
 
     def outgoing(self, key: str) -> None:
-        key = self.counted(key)
+        self.outgoing_counted(self.counted(key))
+
+    def incoming_counted(self, counted_key: str) -> None:
+        """``incoming`` for a key already folded (``counted``): a fixed key's fast path."""
         with self._lock:
-            self.msgs_out[key] = self.msgs_out.get(key, 0) + 1
+            self.msgs_in[counted_key] = self.msgs_in.get(counted_key, 0) + 1
+
+    def outgoing_counted(self, counted_key: str) -> None:
+        with self._lock:
+            self.msgs_out[counted_key] = self.msgs_out.get(counted_key, 0) + 1
 
     def bad_payload(self, key: str, reason: str) -> None:
         """Count a rejected payload; log the first one per key (a flood must not flood logs)."""
@@ -249,6 +321,7 @@ class Publisher:
         # already allocated (and warm) instead of a fresh bytes object each time. A pool, not
         # one buffer, because put may be called from several threads at once.
         self._buffers: list[bytearray] = []
+        self._counted = node.counters.counted(key)
         self._pub = node.session.declare_publisher(
             key, express=express,
             congestion_control=zenoh.CongestionControl.BLOCK if node.keys.parse(key)[0].kind
@@ -280,7 +353,7 @@ class Publisher:
         finally:
             if len(buf) <= _KEEP_BUFFER_BYTES:
                 self._buffers.append(buf)
-        self._node.counters.outgoing(self.key)
+        self._node.counters.outgoing_counted(self._counted)
 
     def undeclare(self) -> None:
         with contextlib.suppress(Exception):
@@ -369,58 +442,118 @@ class Node:
         return pub
 
     def subscribe(self, key_expr: str, handler: Handler | None = None,
-                  delivery: Delivery | None = None, maxsize: int = 10_000) -> Inbox:
+                  delivery: Delivery | None = None, maxsize: int = 10_000,
+                  inline: bool = False) -> Inbox:
         """Subscribe to a key (wildcards allowed). Without a handler, decoded messages go to
         the returned inbox (``await inbox.get()``). With a handler, ``handler(key, msg)`` is
         called on the loop for each message: a plain function straight from the loop's
         callback queue (one wake-up per message, FIFO order kept; latest-value delivery
         coalesces a burst into one call per key), a coroutine function from a task the node
-        owns. Either way the inbox is only fed when there is no handler."""
+        owns. Either way the inbox is only fed when there is no handler.
+
+        ``inline`` (plain handlers only): on a :class:`GatedEventLoop` the handler runs on
+        the Zenoh thread when the loop is asleep, saving the hand-over; it never overlaps
+        loop code, and FIFO order holds (a message is handed over while an earlier one
+        still waits for the loop). For short handlers on a latency path: while one runs,
+        Zenoh receives nothing else on that link."""
         self._check_declared(key_expr, "inputs")
         if delivery is None:
             delivery = delivery_for(self.keys, key_expr)
         inbox: Inbox = LatestInbox() if delivery == "latest" else FifoInbox(maxsize)
         loop = self.loop
         via_inbox = handler is None or inspect.iscoroutinefunction(handler)
+        if inline and via_inbox:
+            raise ValueError(f"{key_expr}: inline delivery needs a plain (not async) handler")
+        run_idle = loop.run_while_idle if inline and isinstance(loop, GatedEventLoop) else None
         ticket: Callable[[str], int] | None = None
+        queued = [0, 0]  # FIFO messages handed to the loop, and delivered of those
         if via_inbox:
             deliver: Callable[..., None] = inbox.put
+            handed: Callable[..., None] = deliver
         elif delivery == "fifo":
             def deliver(key: str, msg: Message) -> None:
                 self._call(handler, key, msg)
+
+            def handed(key: str, msg: Message) -> None:
+                queued[1] += 1  # on the loop, under its gate
+                self._call(handler, key, msg)
         else:
             deliver, ticket = self._coalescing(handler)
+            handed = deliver
 
-        types = self._types
         call_soon = loop.call_soon_threadsafe
-        incoming = self.counters.incoming
+        decode = self._decoding(key_expr)
 
         def on_sample(sample: zenoh.Sample) -> None:
             # Runs on a Zenoh thread holding the GIL, which every other Zenoh callback and
             # the loop wait for: keep it short. Decode here (so the loop never sees a bad
             # payload), hand over to the loop.
-            key = str(sample.key_expr)
-            incoming(key)
-            try:
-                msg_type = types.get(key) or self._type_of(key)
-                # to_bytes is the one copy on receive: this zenoh build's ZBytes has no
-                # buffer protocol. The result is immutable and owned by Python, so the
-                # message's binary fields (views into it) stay valid after this callback
-                # returns, whatever Zenoh does with the sample's own memory.
-                msg = codec.decode(sample.payload.to_bytes(), msg_type, key)
-            except (codec.DecodeError, LookupError) as err:
-                self.counters.bad_payload(key, str(err))
+            decoded = decode(sample)
+            if decoded is None:
                 return
+            key, msg = decoded
+            if ticket is not None:
+                n = ticket(key)
+                if run_idle is not None and run_idle(deliver, key, msg, n):
+                    return
+                with contextlib.suppress(RuntimeError):  # loop closed during shutdown
+                    call_soon(deliver, key, msg, n)
+                return
+            # Inline only with nothing of this subscription still queued for the loop: the
+            # loop may be entering select (gate open) with an earlier message just queued.
+            if run_idle is not None and queued[0] == queued[1] and run_idle(deliver, key, msg):
+                return
+            queued[0] += 1
             with contextlib.suppress(RuntimeError):  # loop closed during shutdown
-                if ticket is None:
-                    call_soon(deliver, key, msg)
-                else:
-                    call_soon(deliver, key, msg, ticket(key))
+                call_soon(handed, key, msg)
 
         self._declared.append(self.session.declare_subscriber(key_expr, on_sample))
         if handler is not None and via_inbox:
             self.spawn(self._dispatch(inbox, handler), name=f"dispatch {key_expr}")
         return inbox
+
+    def _decoding(self, key_expr: str) -> Callable[[zenoh.Sample], tuple[str, Message] | None]:
+        """A subscription's sample -> (key, message), counted; None for a bad payload (counted
+        and logged). A concrete key's type, decoder and counter entry are looked up once."""
+        counters = self.counters
+
+        def bad(key: str, err: Exception) -> None:
+            counters.bad_payload(key, str(err))
+
+        # to_bytes is the one copy on receive: this zenoh build's ZBytes has no buffer
+        # protocol. The result is immutable and owned by Python, so the message's binary
+        # fields (views into it) stay valid after the callback returns, whatever Zenoh
+        # does with the sample's own memory.
+        msg_type = None if any(c in key_expr for c in "*$") else self.keys.type_of(key_expr)
+        if msg_type is not None:
+            key = key_expr  # a concrete key: every sample carries it
+            counted = counters.counted(key)
+            incoming = counters.incoming_counted
+            decode_bytes = codec.decoder(msg_type, key)
+
+            def decode_fixed(sample: zenoh.Sample) -> tuple[str, Message] | None:
+                incoming(counted)
+                try:
+                    return key, decode_bytes(sample.payload.to_bytes())
+                except codec.DecodeError as err:
+                    bad(key, err)
+                    return None
+
+            return decode_fixed
+
+        types = self._types
+
+        def decode_any(sample: zenoh.Sample) -> tuple[str, Message] | None:
+            key = str(sample.key_expr)
+            counters.incoming(key)
+            try:
+                found = types.get(key) or self._type_of(key)
+                return key, codec.decode(sample.payload.to_bytes(), found, key)
+            except (codec.DecodeError, LookupError) as err:
+                bad(key, err)
+                return None
+
+        return decode_any
 
     def _type_of(self, key: str) -> type[Message]:
         """The message type of a concrete key, remembered: parsing a key tries every

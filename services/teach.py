@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from protocol.messages import SegmentEvent, TaskCommand, TaskStatus
-from services.runtime import DEFAULT_PORT, BusConfig, Node, NodeConfig
+from services.runtime import DEFAULT_PORT, BusConfig, Node, NodeConfig, run_node
 
 log = logging.getLogger("lfd.teach")
 
@@ -288,7 +288,7 @@ def cmd_teach(args: argparse.Namespace) -> int:
     print(f"lfd teach: {opt.demos} demonstrations, seed {opt.seed}, scene {opt.scene}, "
           f"bus tcp/127.0.0.1:{args.port}", flush=True)
     try:
-        code, nodes = asyncio.run(run_session(opt, bus, lambda s: print(s, flush=True)))
+        code, nodes = run_node(run_session(opt, bus, lambda s: print(s, flush=True)))
     except MissingNodeError as err:
         print(f"lfd teach: {err}", file=sys.stderr)
         return 2

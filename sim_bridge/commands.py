@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import asyncio
 import sys
 from pathlib import Path
 
@@ -30,6 +29,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 def cmd_skeleton_replay(args: argparse.Namespace) -> int:
     from services.cli import bus_from_args
+    from services.runtime import run_node
     from sim_bridge.skeleton_replay import SkeletonReplayConfig, SkeletonReplayNode
 
     if not Path(args.file).is_file():
@@ -44,7 +44,7 @@ def cmd_skeleton_replay(args: argparse.Namespace) -> int:
     except cfg.ConfigError as err:
         print(f"lfd skeleton-replay: {err}", file=sys.stderr)
         return 2
-    return asyncio.run(SkeletonReplayNode(node_cfg, bus).run())
+    return run_node(SkeletonReplayNode(node_cfg, bus).run())
 
 
 def register(sub: argparse._SubParsersAction) -> None:

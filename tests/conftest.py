@@ -9,8 +9,13 @@ import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from services.runtime import BusConfig  # noqa: E402
+from services.runtime import BusConfig, GatedEventLoop  # noqa: E402
 from tests.helpers import free_port, shared_data  # noqa: E402
+
+
+def pytest_asyncio_loop_factories(config, item):  # noqa: ANN001, ANN201 (pytest-asyncio's hook)
+    """Async tests run on the loop ``lfd`` runs nodes on, so inline delivery is exercised."""
+    return {"gated": GatedEventLoop}
 
 
 @pytest.fixture

@@ -195,7 +195,9 @@ class ExecutorNode(Node):
         # FIFO: every wrench sample counts towards the peak force, even between commands.
         self.subscribe(k.endpoint(c.arm), self.on_endpoint, delivery="fifo", maxsize=1000)
         self.subscribe(k.objects, self.on_objects)
-        self.subscribe(k.mapped(c.arm), self.on_mapped)
+        # Inline: a target is stored on Zenoh's thread when the loop is idle, so the next
+        # follow tick has it without waiting for a loop turn.
+        self.subscribe(k.mapped(c.arm), self.on_mapped, inline=True)
         self.subscribe(k.trajectory, self.on_trajectory)
         self.subscribe(k.executor_goal, self.on_goal)
 

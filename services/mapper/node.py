@@ -65,8 +65,9 @@ class MapperNode(Node):
         self.names = {arm: list(arm_joint_names(arm)) for arm in self.config.arms}
         self.out = {arm: self.publisher(self.keys.mapped(arm), express=True)
                     for arm in self.config.arms}
-        # Latest-value: a target computed from a stale skeleton is worth nothing.
-        self.subscribe(self.keys.skeleton_smoothed, self.on_frame)
+        # Latest-value: a target computed from a stale skeleton is worth nothing. Inline:
+        # mapped on Zenoh's thread when the loop is idle (the teach path's latency).
+        self.subscribe(self.keys.skeleton_smoothed, self.on_frame, inline=True)
 
     def on_frame(self, key: str, frame: SkeletonFrame) -> None:
         positions = frame.positions.numpy()

@@ -41,8 +41,11 @@ class SmootherNode(Node):
         c = self.config
         self.filter = HoltFilter(alpha=c.alpha, gamma=c.gamma, max_gap=c.max_gap_s)
         self.out = self.publisher(self.keys.skeleton_smoothed, express=True)
-        # FIFO, not latest: the filter must see every frame or its trend is wrong.
-        self.subscribe(self.keys.skeleton_raw, self.on_frame, delivery="fifo", maxsize=300)
+        # FIFO, not latest: the filter must see every frame or its trend is wrong. Inline:
+        # a frame is smoothed on Zenoh's thread when the loop is idle (the teach path's
+        # latency), which is safe as the loop does nothing else with the filter.
+        self.subscribe(self.keys.skeleton_raw, self.on_frame, delivery="fifo", maxsize=300,
+                       inline=True)
 
     def on_frame(self, key: str, frame: SkeletonFrame) -> None:
         states = frame.states.numpy()

@@ -12,6 +12,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 import zenoh
 
 from protocol import codec
@@ -226,16 +227,23 @@ class LatestHandlerListener(Node):
     kind = "latest_listener"
     inputs = ("skeleton_raw",)
 
+    def __init__(self, bus: BusConfig, inline: bool = False) -> None:
+        super().__init__(bus=bus)
+        self.inline = inline
+
     async def setup(self) -> None:
         self.seen: list[float] = []
         self.subscribe(self.keys.skeleton_raw,
-                       lambda k, msg: self.seen.append(float(msg.positions.numpy()[0, 0])))
+                       lambda k, msg: self.seen.append(float(msg.positions.numpy()[0, 0])),
+                       inline=self.inline)
 
 
-async def test_latest_value_handler_gets_the_newest_of_a_burst(bus) -> None:
+@pytest.mark.parametrize("inline", [False, True])
+async def test_latest_value_handler_gets_the_newest_of_a_burst(bus, inline: bool) -> None:
     """A plain handler with latest-value delivery: frames that arrive while the loop is busy
-    collapse into one call, with the newest frame; each frame after that is delivered."""
-    listener, talker = LatestHandlerListener(bus=bus), Talker(bus=bus)
+    collapse into one call, with the newest frame; each frame after that is delivered.
+    Inline too: a busy loop refuses the Zenoh thread, so the burst is handed over."""
+    listener, talker = LatestHandlerListener(bus=bus, inline=inline), Talker(bus=bus)
     async with running(listener, talker):
         talker.skel.put(_skeleton(-1.0))
         assert await until(lambda: listener.seen == [-1.0])
@@ -254,3 +262,54 @@ async def test_latest_value_handler_gets_the_newest_of_a_burst(bus) -> None:
         assert listener.seen == [-1.0, 9.0]
         talker.skel.put(_skeleton(42.0))
         assert await until(lambda: listener.seen == [-1.0, 9.0, 42.0])
+
+
+class InlineListener(Node):
+    kind = "inline_listener"
+    inputs = ("task_cmd",)
+
+    async def setup(self) -> None:
+        self.got: list[tuple[str, int]] = []  # (skill, thread that ran the handler)
+        self.subscribe(self.keys.task_cmd, self.on_cmd, inline=True)
+
+    def on_cmd(self, key: str, msg: m.TaskCommand) -> None:
+        self.got.append((msg.skill, threading.get_ident()))
+
+
+async def test_inline_fifo_keeps_order_whether_run_inline_or_handed_over(bus) -> None:
+    """A FIFO handler subscribed inline, with the loop now idle, now busy: every message
+    arrives once and in order, some run on Zenoh's thread and some on the loop."""
+    listener, talker = InlineListener(bus=bus), Talker(bus=bus)
+    n = 400
+    async with running(listener, talker):
+        def send() -> None:
+            for i in range(n):
+                talker.cmd.put(m.TaskCommand(command="teach", skill=str(i)))
+                if i % 20 == 0:
+                    time.sleep(0.002)
+
+        sender = threading.Thread(target=send)
+        sender.start()
+        while sender.is_alive():  # the loop busy (no select) and idle by turns
+            time.sleep(0.003)
+            await asyncio.sleep(0.002)
+        sender.join()
+        assert await until(lambda: len(listener.got) >= n)
+    assert [int(skill) for skill, _ in listener.got] == list(range(n))
+    loop_thread = threading.get_ident()
+    on_loop = sum(ident == loop_thread for _, ident in listener.got)
+    assert 0 < on_loop < n, f"{on_loop} of {n} on the loop: both paths should have been taken"
+
+
+def test_inline_needs_a_plain_handler(bus) -> None:
+    node = InlineListener(bus=bus)
+
+    async def handler(key: str, msg: m.Message) -> None:
+        return None
+
+    node.loop = asyncio.new_event_loop()
+    try:
+        with pytest.raises(ValueError, match="inline delivery needs a plain"):
+            node.subscribe(node.keys.task_cmd, handler, inline=True)
+    finally:
+        node.loop.close()
