@@ -59,7 +59,7 @@ def node_main(port: int, out: Path) -> int:
 
     class StampedCodec:  # what runtime.py calls on the Zenoh thread
         DecodeError = codec.DecodeError
-        encode_into = staticmethod(codec.encode_into)
+        encoder = staticmethod(codec.encoder)
         decode = staticmethod(codec.decode)
 
         @staticmethod

@@ -49,6 +49,11 @@ def encode(msg: Message) -> bytes:
     return _encoder.encode(msg)
 
 
+def encoder() -> msgspec.msgpack.Encoder:
+    """The wire encoder itself (``encode`` and ``encode_into`` without a wrapper's call)."""
+    return _encoder
+
+
 def encode_into(msg: Message, buffer: bytearray) -> None:
     """Message to msgpack in ``buffer`` (resized to fit; its allocation is kept for reuse)."""
     _encoder.encode_into(msg, buffer)

@@ -322,11 +322,16 @@ class Publisher:
         # one buffer, because put may be called from several threads at once.
         self._buffers: list[bytearray] = []
         self._counted = node.counters.counted(key)
+        # Bound once: put runs per message, often on a CPU that has just woken up cold.
+        self._source = node.name
+        self._encode_into = codec.encoder().encode_into
+        self._count_out = node.counters.outgoing_counted
         self._pub = node.session.declare_publisher(
             key, express=express,
             congestion_control=zenoh.CongestionControl.BLOCK if node.keys.parse(key)[0].kind
             in ("command", "event") else zenoh.CongestionControl.DROP,
         )
+        self._put = self._pub.put
 
     @property
     def matched(self) -> bool:
@@ -340,20 +345,21 @@ class Publisher:
         if restamp:
             h = msg.header
             msg.header = Header(stamp_ns=h.stamp_ns or self._node.now_ns(),
-                                frame_id=h.frame_id, seq=next(self._seq), source=self._node.name)
+                                frame_id=h.frame_id, seq=next(self._seq), source=self._source)
+        buffers = self._buffers
         try:
-            buf = self._buffers.pop()  # list.pop is atomic under the GIL
+            buf = buffers.pop()  # list.pop is atomic under the GIL
         except IndexError:
             buf = bytearray()
         try:
-            codec.encode_into(msg, buf)
+            self._encode_into(msg, buf)
             # Zenoh copies the payload into its own buffer while converting the argument,
             # before put releases the GIL, so buf is free again as soon as put returns.
-            self._pub.put(buf)
+            self._put(buf)
         finally:
             if len(buf) <= _KEEP_BUFFER_BYTES:
-                self._buffers.append(buf)
-        self._node.counters.outgoing_counted(self._counted)
+                buffers.append(buf)
+        self._count_out(self._counted)
 
     def undeclare(self) -> None:
         with contextlib.suppress(Exception):
