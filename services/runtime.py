@@ -155,8 +155,10 @@ class GatedEventLoop(asyncio.SelectorEventLoop):
 
     def run_while_idle(self, fn: Callable[..., None], *args: Any) -> bool:
         """Run ``fn(*args)`` now, on the calling thread, if the loop is asleep; False (and
-        nothing run) if it is busy. ``fn`` sees this loop as the running one, so it may
-        set events and futures or create tasks; the loop is woken if it did."""
+        nothing run) if it is busy or in debug mode. ``fn`` sees this loop as the running
+        one, so it may set events and futures or create tasks; the loop is woken if it did."""
+        if self.get_debug():  # asyncio's debug mode refuses loop calls from other threads
+            return False
         if not self.gate.acquire(blocking=False):
             return False
         # Private, but stable since 3.4: the loop's ready queue and timer heap tell

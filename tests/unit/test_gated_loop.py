@@ -127,3 +127,23 @@ def test_never_overlaps_loop_code() -> None:
     overlaps, borrowed, refused = run_node(body())
     assert overlaps == 0
     assert borrowed > 0 and refused > 0  # both paths were taken
+
+
+def test_never_borrowed_in_debug_mode() -> None:
+    """asyncio's debug mode checks that loop calls come from the loop's thread: inline runs
+    would trip it, so the loop is then never lent."""
+
+    async def body() -> list[bool]:
+        loop = asyncio.get_running_loop()
+        loop.set_debug(True)
+        ran: list[bool] = []
+
+        def borrow() -> None:
+            ran.append(loop.run_while_idle(lambda: None))
+
+        t = _in_thread(borrow)
+        await asyncio.sleep(0.2)  # asleep in select the whole time
+        t.join(2)
+        return ran
+
+    assert run_node(body()) == [False]
