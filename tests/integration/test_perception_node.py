@@ -46,10 +46,19 @@ class Probe(Node):
         self.objects = self.subscribe(self.keys.objects, delivery="fifo")
 
     async def send(self, frames: tuple[CameraFrame, CameraFrame]) -> ObjectDetections:
-        self.rgb.put(frames[0])
-        self.depth.put(frames[1])
-        _, msg = await asyncio.wait_for(self.objects.get(), 5)
-        return msg
+        """Put the pair and wait for the detections. Camera keys are best-effort (Zenoh drops
+        a sensor sample rather than block), so the same pair is put again each second until
+        they come: perception uses a stamp once, so a pair that did arrive is not redone."""
+        deadline = asyncio.get_running_loop().time() + 10
+        while True:
+            self.rgb.put(frames[0])
+            self.depth.put(frames[1])
+            try:
+                _, msg = await asyncio.wait_for(self.objects.get(), 1.0)
+                return msg
+            except TimeoutError:
+                if asyncio.get_running_loop().time() > deadline:
+                    raise
 
 
 @pytest.fixture(scope="module")
