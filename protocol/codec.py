@@ -59,6 +59,25 @@ def encode_into(msg: Message, buffer: bytearray) -> None:
     _encoder.encode_into(msg, buffer)
 
 
+# What msgspec raises for a payload that is not a valid message (ValidationError is a
+# DecodeError); _decode_error says which.
+_DECODE_FAILURES = (msgspec.DecodeError, ValueError, TypeError, OverflowError)
+
+
+def _msgspec_decoder(cls: type[T]) -> msgspec.msgpack.Decoder:
+    dec = _decoders.get(cls)
+    if dec is None:
+        dec = _decoders[cls] = msgspec.msgpack.Decoder(cls)
+    return dec
+
+
+def _decode_error(err: Exception, cls: type, key: str) -> DecodeError:
+    if isinstance(err, msgspec.ValidationError):
+        field, reason = _split_error(err)
+        return DecodeError(key, cls.__name__, field, reason)
+    return DecodeError(key, cls.__name__, "", f"not a msgpack message ({err})")
+
+
 def decode(payload: bytes | bytearray | memoryview, cls: type[T], key: str = "") -> T:
     """msgpack bytes to a validated message; raises DecodeError.
 
@@ -68,25 +87,22 @@ def decode(payload: bytes | bytearray | memoryview, cls: type[T], key: str = "")
     """
     if type(payload) is not bytes:
         payload = bytes(payload)
-    return decoder(cls, key)(payload)
+    try:
+        return _msgspec_decoder(cls).decode(payload)
+    except _DECODE_FAILURES as err:
+        raise _decode_error(err, cls, key) from None
 
 
 def decoder(cls: type[T], key: str = "") -> Callable[[bytes], T]:
     """``decode`` for one type and key, made once: immutable ``bytes`` in (see ``decode``),
     the message out or DecodeError (for a subscriber's per-message path)."""
-    dec = _decoders.get(cls)
-    if dec is None:
-        dec = _decoders[cls] = msgspec.msgpack.Decoder(cls)
-    raw = dec.decode
+    raw = _msgspec_decoder(cls).decode
 
     def decode_bytes(payload: bytes) -> T:
         try:
             return raw(payload)
-        except msgspec.ValidationError as err:
-            field, reason = _split_error(err)
-            raise DecodeError(key, cls.__name__, field, reason) from None
-        except (msgspec.DecodeError, ValueError, TypeError, OverflowError) as err:
-            raise DecodeError(key, cls.__name__, "", f"not a msgpack message ({err})") from None
+        except _DECODE_FAILURES as err:
+            raise _decode_error(err, cls, key) from None
 
     return decode_bytes
 
