@@ -441,8 +441,9 @@ class Simulator:
         goal = self._goal
         if self._goal_moving[0] or self._goal_moving[1]:
             # Streamed goals: extrapolate each at its velocity until the next command is due
-            # (1.5 intervals, for jitter); if none came, the stream has ended and the last
-            # command is the goal again (so the arm ends exactly where it was sent).
+            # (1.5 intervals, for jitter); if none came, the stream has ended: the last
+            # command is the goal again where the arm can still stop there (a trajectory
+            # ends exactly where it was sent), and otherwise the arm stops where it can.
             now = self.data.time
             goal = self._goal_eff
             goal[:] = self._goal
@@ -452,6 +453,8 @@ class Simulator:
                     if age > 1.5 * self._cmd_dt[i] + 1e-9:
                         self._v_goal[sl] = 0.0
                         self._goal_moving[i] = False
+                        self._end_stream(sl)
+                        goal[sl] = self._goal[sl]
                     elif age > 0.0:
                         goal[sl] += self._v_goal[sl] * age
         err = goal - self._act[self._act_sl]
@@ -479,6 +482,17 @@ class Simulator:
         if dist @ dist < _TOL2 and v @ v < _TOL2:
             self._stop_rates()
 
+    def _end_stream(self, sl: slice) -> None:
+        """A stream of goals ended (the controller stopped, or its link went): each joint
+        keeps the last command as its goal if the target can still stop there, and otherwise
+        stops as soon as it can (at the planning deceleration, where it is then) rather than
+        overshoot and come back to a goal it has already passed."""
+        v = self._v_cmd[sl]
+        stop = self._act[self._act_sl][sl] + v * np.abs(v) / self._two_a[sl]
+        passed = (self._goal[sl] - stop) * v < 0.0
+        self._goal[sl] = np.where(passed, np.minimum(np.maximum(stop, self._lower[sl]), self._upper[sl]),
+                                  self._goal[sl])
+
     def _stop_rates(self) -> None:
         d = self.data
         self._v_cmd = np.zeros(14)
@@ -503,7 +517,9 @@ class Simulator:
         100 Hz): commands that follow each other within :data:`STREAM_GAP_S` give the goal a
         velocity; the target follows the goal extrapolated at that velocity until the next
         command is due, without the lag a stop-at-every-goal profile would add. When the
-        commands stop (1.5 intervals), the last one is the goal.
+        commands stop (1.5 intervals), the last one is the goal, unless the arm is moving too
+        fast to stop there (a stream cut while moving): it then stops as soon as it can,
+        rather than overshoot and come back.
 
         ``stamp`` (s, sim clock) is the time the command was computed for (its header stamp):
         the goal's speed is measured between stamps rather than between arrivals, so

@@ -147,6 +147,45 @@ def test_streamed_trajectory_is_followed_without_lag(steps_per_call: int) -> Non
 
 
 
+def _stream_ramp(sim: Simulator, direction: np.ndarray, v_peak: float, v_end: float) -> np.ndarray:
+    """Stream 100 Hz goals on the right arm: up to ``v_peak`` (rad/s, on the leading joint) at
+    2 rad/s^2, then down to ``v_end`` at the same rate. Returns the last goal sent."""
+    q, v = sim.arm_positions("right"), 0.0
+    for target in (v_peak, v_end):
+        while abs(v - target) > 1e-9:
+            v += float(np.clip(target - v, -0.02, 0.02))
+            q = q + direction * v * 0.01
+            sim.set_joint_targets("right", q, stamp=sim.time)
+            sim.step(10)
+    return q
+
+
+def test_a_stream_cut_while_moving_stops_at_once_without_coming_back() -> None:
+    """Goals that stop coming while the arm moves (a cut link) stop it as fast as the
+    planning deceleration allows, where it then is: it does not overshoot the last goal and
+    return to it. A stream that slows onto its last goal still ends exactly there."""
+    direction = np.array([1.0, 0.5, 0.3, 0.8, 0.2, 0.6, 0.3])
+    sim = Simulator("assembly")
+    _stream_ramp(sim, direction, 0.47, 0.47)
+    t_last, still_after = sim.time, math.inf
+    path = []
+    for _ in range(60):
+        sim.step(10)
+        path.append(sim.arm_positions("right"))
+        if math.isinf(still_after) and np.abs(sim.joint_state().velocities[:7]).max() < 0.02:
+            still_after = sim.time - t_last
+    # Returning to the last goal took ~270 ms and came back up to 26 mrad; servo ringing
+    # alone comes back about 1 mrad.
+    assert still_after < 0.16, f"still only {1e3 * still_after:.0f} ms after the last goal"
+    came_back = np.max(path, axis=0) - path[-1]
+    assert came_back.max() < 0.002, f"the arm came back {1e3 * came_back.round(4)} mrad"
+
+    sim = Simulator("assembly")
+    last = _stream_ramp(sim, direction, 0.47, 0.0)
+    sim.step(1000)
+    np.testing.assert_allclose(sim.arm_positions("right"), last, atol=1e-4)
+
+
 def test_bunched_commands_keep_their_stamped_speed() -> None:
     """Commands computed 10 ms apart but arriving in pairs 1 ms apart (a busy controller,
     transport jitter) stream at the speed of their stamps, not at dq over the arrival gap."""
