@@ -116,4 +116,7 @@ def forward_kinematics(arm: str, q: np.ndarray, *, all_frames: bool = False) -> 
 
 def clamp_to_limits(q: np.ndarray) -> np.ndarray:
     """Joint angles clamped into Baxter's position limits (last axis = 7 joints)."""
-    return np.clip(q, LOWER, UPPER)
+    # minimum/maximum, not np.clip: the same result (NaN stays NaN) without np.clip's
+    # Python-level wrapper, which costs more than the clamp on a 7-vector (the mapper's
+    # per-frame path).
+    return np.minimum(np.maximum(q, LOWER), UPPER)

@@ -18,6 +18,7 @@ centre ``block_height / 2`` above ``table_z``.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import time
 from abc import ABC, abstractmethod
@@ -238,6 +239,10 @@ class RobotIO(ABC):
         # subclasses that see every endpoint message (peaks between ticks count too).
         self.peak_press = 0.0
         self._window_press = -math.inf  # largest press force since the last press_force_since()
+        # Run by the subclass on each new joint state, where the state is taken (the node's
+        # inline handler: Zenoh's thread while the loop sleeps). Follow mode commands from
+        # there, so a fresh target goes out without waiting for a loop turn.
+        self.state_hook: Callable[[], None] | None = None
 
     # ---- raw I/O, provided by subclasses
     @abstractmethod
@@ -273,6 +278,17 @@ class RobotIO(ABC):
         """Put a gripper command on the wire: "open", "close", or "position" (pad gap m)."""
 
     # ---- provided
+    def states_lost(self) -> RobotFault:
+        """The fault for joint states that stopped coming (``state_timeout_s``)."""
+        return RobotFault(f"joint states lost (none for {self.settings.state_timeout_s:g} s)")
+
+    def took_state(self) -> None:
+        """Subclasses call this right after taking a new joint state (before waking
+        :meth:`wait_state`'s waiters): runs :attr:`state_hook` if one is set."""
+        hook = self.state_hook
+        if hook is not None:
+            hook()
+
     async def tick(self) -> None:
         """Wait until the next command is due (``command_rate_hz`` of robot time)."""
         while True:
@@ -301,11 +317,11 @@ class RobotIO(ABC):
         ``speed_fraction`` (<= 1) slows the rate limit further."""
         now = self.now()
         q = self.joints()
+        stamp = None if target is None else (now if target_stamp is None else target_stamp)
         if q is not None:
-            self.safety = self.safety.with_measured(q)
-        if target is not None:
-            self.safety = self.safety.with_target_stamp(now if target_stamp is None
-                                                        else target_stamp)
+            self.safety = self.safety.with_measured(q, stamp)
+        elif stamp is not None:
+            self.safety = self.safety.with_target_stamp(stamp)
         cmd = make_safe_command(target, self.safety, now, self.limits, speed_fraction)
         self._emit(cmd, now)
         return cmd
@@ -409,6 +425,101 @@ class Memory:
 # --------------------------------------------------------------------------- the actions
 
 
+class _Follower:
+    """One follow goal, stepped once per joint state (see :meth:`Actions.follow`)."""
+
+    def __init__(self, actions: Actions, goal: ExecutorGoal,
+                 mapped: Callable[[], tuple[np.ndarray, float] | None]) -> None:
+        self.actions = actions
+        self.goal = goal
+        self.mapped = mapped
+        self.t_start = actions.robot.now()
+        self.started = False
+        self.sent = 0
+        self.sent_stamp = -math.inf  # stamp of the newest target forwarded
+        # Until the arm has once come within follow_engage_rad of the targets (a teacher who
+        # is elsewhere, a restarted executor) it closes the gap at a fraction of the speed.
+        self.caught_up = False
+        self.t_caught_up = math.nan
+        self.stepped = False  # the state hook has stepped (the robot runs it)
+        self.failure: Exception | None = None  # why a step ended the goal
+        self.last_step_wall = time.monotonic()  # when the hook last stepped
+        self._ended: asyncio.Future[None] | None = None  # set by a failed step, once watched
+
+    def on_state(self) -> None:
+        """The robot's state hook: one step; a failure is kept for the coroutine to raise."""
+        if self.failure is not None:
+            return
+        self.stepped = True
+        self.last_step_wall = time.monotonic()
+        try:
+            self.step()
+        except Exception as err:  # noqa: BLE001 (raised again by the follow coroutine)
+            self.failure = err
+            if self._ended is not None and not self._ended.done():
+                self._ended.set_result(None)
+
+    async def watch(self, timeout_s: float, lost: Callable[[], Exception]) -> None:
+        """While the hook steps: return never; raise the failure of a step, or ``lost()``
+        when no state came for ``timeout_s`` of wall time."""
+        self._ended = asyncio.get_running_loop().create_future()
+        while self.failure is None:
+            remaining = self.last_step_wall + timeout_s - time.monotonic()
+            if remaining <= 0:
+                # A starved process wakes up with its timer and the states that did arrive in
+                # the same batch of callbacks: let those run before calling it a loss.
+                for _ in range(3):
+                    await asyncio.sleep(0)
+                if self.failure is None and time.monotonic() - self.last_step_wall >= timeout_s:
+                    raise lost()
+                continue
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(remaining):
+                    await asyncio.shield(self._ended)
+        raise self.failure
+
+    def step(self) -> None:
+        """Every joint state (100 Hz), not every command tick: a fresh target goes out on the
+        first state after it arrives (the teacher sees the robot 0-10 ms sooner); without
+        one, commands (holds) keep the tick rate."""
+        a = self.actions
+        r, s = a.robot, a.s
+        a._check_state()
+        latest = self.mapped()
+        fresh = latest is not None and latest[1] > self.sent_stamp
+        if not fresh and r.now() < r.next_tick_due():
+            return
+        r.mark_tick()
+        if latest is None or r.now() - latest[1] > s.deadman_s:
+            if self.started:
+                age = math.inf if latest is None else r.now() - latest[1]
+                r.hold()
+                raise ActionFailed("deadman: teach targets stale",
+                                   {"age_s": round(age, 4), "commands": self.sent,
+                                    "caught_up_s": round(self.t_caught_up, 3)})
+            if self.goal.timeout_s > 0 and r.now() - self.t_start > self.goal.timeout_s:
+                raise ActionFailed("timeout", {"waited_s": round(r.now() - self.t_start, 3)})
+            r.hold()
+            return
+        self.started = True
+        q, stamp = latest
+        meas = r.joints()
+        # The shoulder and elbow (S0-E1) sweep the arm; the wrist alone turns at full speed
+        # (the teacher's lead-in holds still while the mapper's fixed wrist is set).
+        if not self.caught_up and not needs_catch_up(q[:4], None if meas is None else meas[:4],
+                                                     s.follow_engage_rad):
+            self.caught_up = True
+            self.t_caught_up = r.now() - self.t_start
+        cmd = r.send(q, stamp, 1.0 if self.caught_up else s.follow_catch_up_fraction)
+        self.sent += 1
+        self.sent_stamp = stamp
+        if cmd.held:
+            # The safety layer refused the target (non-finite, wrong shape, clock jump): a
+            # fault, so stop following rather than wait for a better one.
+            raise ActionFailed(f"target refused: {'; '.join(cmd.reasons)}",
+                               {"commands": self.sent})
+
+
 class Actions:
     """Runs goals one at a time on a :class:`RobotIO`; keeps :class:`Memory` between them."""
 
@@ -483,6 +594,11 @@ class Actions:
             await self.robot.wait_state()
         else:
             await self.robot.tick()
+        self._check_state()
+
+    def _check_state(self) -> None:
+        """What every tick checks on the state it woke for: the press force, the collision
+        net and the goal's deadline."""
         r = self.robot
         r.note_press(r.press_force())
         ep = r.endpoint()
@@ -607,60 +723,35 @@ class Actions:
                      mapped: Callable[[], tuple[np.ndarray, float] | None]) -> dict[str, float]:
         """Forward teach targets through safety until cancelled. The goal's timeout bounds the
         wait for the first fresh target only (teaching lasts as long as it lasts). Once
-        following, a stale target holds the arm and ends the goal: a fault, not resumed alone."""
+        following, a stale target holds the arm and ends the goal: a fault, not resumed alone.
+
+        Each joint state is one :meth:`_Follower.step`. A robot that runs its state hook (the
+        node: on the receiving thread, as the state is taken) steps it there; this coroutine
+        then only watches for the end, a failed step or joint states lost, and the loop is
+        not woken per state. For a robot without the hook it steps here, per state."""
         r = self.robot
         self._deadline = math.inf
-        t_start = r.now()
-        started = False
-        sent = 0
-        sent_stamp = -math.inf  # stamp of the newest target forwarded
-        # Until the arm has once come within follow_engage_rad of the targets (a teacher who
-        # is elsewhere, a restarted executor) it closes the gap at a fraction of the speed.
-        caught_up = False
-        t_caught_up = math.nan
-        while True:
-            # Every joint state (100 Hz), not every command tick: a fresh target goes out on
-            # the first state after it arrives (the teacher sees the robot 0-10 ms sooner);
-            # without one, commands (holds) keep the tick rate.
-            try:
-                await self._tick(every_state=True)
-            except RobotFault:
-                if started:
-                    raise  # states lost while following: a fault
-                continue  # a follow asked for before the robot publishes: wait for it
-            latest = mapped()
-            fresh = latest is not None and latest[1] > sent_stamp
-            if not fresh and r.now() < r.next_tick_due():
-                continue
-            r.mark_tick()
-            if latest is None or r.now() - latest[1] > self.s.deadman_s:
-                if started:
-                    age = math.inf if latest is None else r.now() - latest[1]
-                    r.hold()
-                    raise ActionFailed("deadman: teach targets stale",
-                                       {"age_s": round(age, 4), "commands": sent,
-                                        "caught_up_s": round(t_caught_up, 3)})
-                if goal.timeout_s > 0 and r.now() - t_start > goal.timeout_s:
-                    raise ActionFailed("timeout", {"waited_s": round(r.now() - t_start, 3)})
-                r.hold()
-                continue
-            started = True
-            q, stamp = latest
-            meas = r.joints()
-            # The shoulder and elbow (S0-E1) sweep the arm; the wrist alone turns at full
-            # speed (the teacher's lead-in holds still while the mapper's fixed wrist is set).
-            if not caught_up and not needs_catch_up(q[:4], None if meas is None else meas[:4],
-                                                    self.s.follow_engage_rad):
-                caught_up = True
-                t_caught_up = r.now() - t_start
-            cmd = r.send(q, stamp, 1.0 if caught_up else self.s.follow_catch_up_fraction)
-            sent += 1
-            sent_stamp = stamp
-            if cmd.held:
-                # The safety layer refused the target (non-finite, wrong shape, clock jump):
-                # a fault, so stop following rather than wait for a better one.
-                raise ActionFailed(f"target refused: {'; '.join(cmd.reasons)}",
-                                   {"commands": sent})
+        follower = _Follower(self, goal, mapped)
+        r.state_hook = follower.on_state
+        try:
+            while True:
+                try:
+                    if follower.stepped:
+                        await follower.watch(r.settings.state_timeout_s, r.states_lost)
+                    await r.wait_state()
+                except RobotFault:
+                    if follower.started:
+                        raise  # states lost while following: a fault
+                    # A follow asked for before the robot publishes (or one that went before
+                    # the teacher came): wait for it.
+                    follower.stepped = False
+                    continue
+                if follower.failure is not None:
+                    raise follower.failure
+                if not follower.stepped:
+                    follower.step()
+        finally:
+            r.state_hook = None
 
     # ---- Algorithm 1
     async def locate(self, params: dict[str, float]) -> dict[str, float]:

@@ -101,6 +101,7 @@ class BusRobot(RobotIO):
         self._q = msg.position.numpy()[idx].astype(float)
         self._stamp = stamp
         self._count += 1
+        self.took_state()  # follow mode commands now, before the loop wakes
         self._arrived.set()
         now = time.monotonic()
         self.max_state_gap_s = max(self.max_state_gap_s, now - self._wall)
@@ -139,7 +140,7 @@ class BusRobot(RobotIO):
                     await asyncio.sleep(0)
                 if self._count != self._consumed:
                     break
-                raise RobotFault(f"joint states lost (none for {self.settings.state_timeout_s:g} s)")
+                raise self.states_lost()
             # asyncio.timeout, not wait_for: wait_for (3.11) wraps the wait in a new task, an
             # extra loop turn per joint state on the follow path.
             with contextlib.suppress(TimeoutError):
@@ -191,7 +192,9 @@ class ExecutorNode(Node):
         self._task: asyncio.Task[None] | None = None
         self._goal: ExecutorGoal | None = None
         self.results: list[ExecutorResult] = []  # answered goals, newest last (tests, logs)
-        self.subscribe(k.joint_states, self.on_joint_state)
+        # Inline: in follow mode the state hook sends the command from Zenoh's thread when
+        # the loop is idle (the joint state is the follow tick).
+        self.subscribe(k.joint_states, self.on_joint_state, inline=True)
         # FIFO: every wrench sample counts towards the peak force, even between commands.
         self.subscribe(k.endpoint(c.arm), self.on_endpoint, delivery="fifo", maxsize=1000)
         self.subscribe(k.objects, self.on_objects)

@@ -13,8 +13,9 @@ cannot find a safe output it holds.
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -92,10 +93,10 @@ class SafetyLimits:
         if len(self.joint_names) != N_JOINTS:
             raise ValueError("SafetyLimits.joint_names must name 7 joints")
 
-    @property
+    @functools.cached_property
     def speed(self) -> np.ndarray:
-        """The effective per-joint speed limit (rad/s): max_speed * speed_scale."""
-        return self.max_speed * self.speed_scale
+        """The effective per-joint speed limit (rad/s): max_speed * speed_scale (read-only)."""
+        return _frozen(self.max_speed * self.speed_scale)
 
     @classmethod
     def for_arm(cls, arm: str, **kwargs) -> SafetyLimits:
@@ -121,19 +122,22 @@ class SafetyState:
                     raise ValueError(f"SafetyState.{name} must have shape (7,)")
                 object.__setattr__(self, name, _frozen(a))
 
-    def with_measured(self, q: np.ndarray) -> SafetyState:
-        """State after a joint-state message."""
-        return replace(self, measured=q)
+    # The updates construct directly rather than through dataclasses.replace (which inspects
+    # the fields on every call): they run once or twice per command, 100 times a second.
+    def with_measured(self, q: np.ndarray, target_stamp: float | None = None) -> SafetyState:
+        """State after a joint-state message (and, with ``target_stamp``, a new target)."""
+        stamp = self.last_target_stamp if target_stamp is None else target_stamp
+        return SafetyState(self.last_sent, self.last_sent_stamp, q, stamp)
 
     def with_target_stamp(self, stamp: float) -> SafetyState:
         """State after a new target arrived (feeds the deadman)."""
-        return replace(self, last_target_stamp=stamp)
+        return SafetyState(self.last_sent, self.last_sent_stamp, self.measured, stamp)
 
     def with_sent(self, command: SafeCommand, now: float) -> SafetyState:
         """State after ``command`` went out at ``now`` (nothing changes if it sent nothing)."""
         if command.positions_sent is None:
             return self
-        return replace(self, last_sent=command.positions_sent, last_sent_stamp=now)
+        return SafetyState(command.positions_sent, now, self.measured, self.last_target_stamp)
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -18,7 +20,15 @@ from protocol.arrays import NDArray
 from protocol.baxter import LOWER, MAX_SPEED, UPPER
 from protocol.messages import EndpointState, ExecutorGoal, ObjectDetection, Trajectory
 from services.executor import ik
-from services.executor.actions import A, Actions, ActionSettings, B, RobotFault, RobotIO
+from services.executor.actions import (
+    A,
+    ActionResult,
+    Actions,
+    ActionSettings,
+    B,
+    RobotFault,
+    RobotIO,
+)
 
 STATE_DT = 0.01  # the fake publishes joint states at 100 Hz of its own clock
 SEATED_DZ = 0.025
@@ -589,6 +599,96 @@ async def test_follow_asked_for_before_the_robot_publishes_waits_for_it() -> Non
     res = await task
     assert not res.success and res.cause == "deadman: teach targets stale"
     assert res.detail["commands"] > 10  # it followed once the states came
+
+
+class HookedWorld(FakeWorld):
+    """The fake with its joint states pushed, as the node takes them: :meth:`feed` advances
+    it one state per loop turn and runs the state hook as each is taken; ``wait_state``
+    only waits for the next one."""
+
+    def __init__(self, settings: ActionSettings) -> None:
+        super().__init__(settings)
+        self.in_hook = False
+        self.sent_in_hook = 0
+        self.fed = asyncio.Event()
+
+    async def feed(self, until: Callable[[], bool]) -> None:
+        while not until():
+            await FakeWorld.wait_state(self)  # one state of the fake's world
+            self.in_hook = True
+            try:
+                self.took_state()
+            finally:
+                self.in_hook = False
+            self.fed.set()
+
+    async def wait_state(self) -> None:
+        self.fed.clear()
+        try:
+            async with asyncio.timeout(self.settings.state_timeout_s):
+                await self.fed.wait()
+        except TimeoutError:
+            raise self.states_lost() from None
+
+    def write_joints(self, q: np.ndarray) -> None:
+        super().write_joints(q)
+        self.sent_in_hook += self.in_hook
+
+
+async def run_hooked(world: HookedWorld, *args) -> ActionResult:
+    task = asyncio.ensure_future(Actions(world, world.settings).run(*args))
+    await world.feed(task.done)
+    return await task
+
+
+@pytest.mark.parametrize("end", ["stale", "nan"])
+async def test_follow_from_the_state_hook_sends_what_the_coroutine_would(end: str) -> None:
+    """Stepped from the robot's state hook or from the follow coroutine, follow sends the same
+    commands at the same times and ends the same way; with the hook, every command before
+    run()'s final hold goes out from the hook."""
+    runs = []
+    for world_type in (FakeWorld, HookedWorld):
+        s = settings()
+        world = world_type(s)
+        teacher = Teacher(world)
+        if end == "stale":
+            teacher.until = 1.5
+        else:
+            teacher.nan_at = 1.0
+        if isinstance(world, HookedWorld):
+            res = await run_hooked(world, goal("follow"), teacher)
+        else:
+            res = await Actions(world, s).run(goal("follow"), teacher)
+        assert world.state_hook is None  # removed when follow ends
+        runs.append((res, world))
+    (res0, plain), (res1, hooked) = runs
+
+    def outcome(res: ActionResult) -> tuple[str, dict[str, float]]:
+        return res.cause, {k: v for k, v in res.detail.items() if k not in ("wall_s", "duration_s")}
+
+    assert not res1.success and outcome(res0) == outcome(res1)
+    assert len(plain.sent) == len(hooked.sent) > 50
+    for (t0, q0), (t1, q1) in zip(plain.sent[:-1], hooked.sent[:-1], strict=True):
+        assert t0 == t1
+        np.testing.assert_array_equal(q0, q1)
+    np.testing.assert_array_equal(plain.sent[-1][1], hooked.sent[-1][1])  # the same hold
+    assert hooked.sent_in_hook == len(hooked.sent) - 1
+
+
+async def test_follow_from_the_state_hook_faults_when_states_stop() -> None:
+    """With the hook stepping, the follow coroutine sleeps; joint states that stop once
+    following are still a fault after state_timeout_s (wall), and the arm holds."""
+    s = settings(state_timeout_s=0.2)
+    world = HookedWorld(s)
+    teacher = Teacher(world)
+    task = asyncio.ensure_future(Actions(world, s).run(goal("follow"), teacher))
+    await world.feed(lambda: world.now() >= 1.0 or task.done())
+    t_stop = time.monotonic()
+    res = await task
+    waited = time.monotonic() - t_stop
+    assert not res.success and res.cause == "fault: joint states lost (none for 0.2 s)"
+    assert 0.15 < waited < 1.0
+    assert world.sent_in_hook > 30 and world.sent_in_hook == len(world.sent) - 1
 
 
 async def test_follow_waits_for_the_first_target_then_times_out() -> None:
