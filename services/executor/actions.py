@@ -442,6 +442,7 @@ class _Follower:
         self.caught_up = False
         self.t_caught_up = math.nan
         self.stepped = False  # the state hook has stepped (the robot runs it)
+        self.state_used = True  # a command went out on the latest joint state
         self.failure: Exception | None = None  # why a step ended the goal
         self.last_step_wall = time.monotonic()  # when the hook last stepped
         self._ended: asyncio.Future[None] | None = None  # set by a failed step, once watched
@@ -452,6 +453,17 @@ class _Follower:
             return
         self.stepped = True
         self.last_step_wall = time.monotonic()
+        self.state_used = False
+        self._step_or_fail()
+
+    def on_target(self) -> None:
+        """A new target: step now if the latest state has not carried a command. Its time
+        is the state's, so the rate limit counts from the command before (at an earlier
+        state) and is, if anything, stricter than at the next state."""
+        if self.failure is None and self.stepped and not self.state_used:
+            self._step_or_fail()
+
+    def _step_or_fail(self) -> None:
         try:
             self.step()
         except Exception as err:  # noqa: BLE001 (raised again by the follow coroutine)
@@ -490,6 +502,7 @@ class _Follower:
         if not fresh and r.now() < r.next_tick_due():
             return
         r.mark_tick()
+        self.state_used = True  # whatever follows sends (a hold or the target) or fails
         if latest is None or r.now() - latest[1] > s.deadman_s:
             if self.started:
                 age = math.inf if latest is None else r.now() - latest[1]
@@ -530,6 +543,7 @@ class Actions:
         self.memory = Memory()
         self.log = log or (lambda _msg: None)
         self._deadline = math.inf
+        self._follower: _Follower | None = None  # the running follow goal's stepper
         rest = ik.neutral_down(settings.arm)
         self.rest = rest
         self.rest_yaw = ik.hand_yaw(ik.fk_hand(settings.arm, rest)[:3, :3])
@@ -733,6 +747,7 @@ class Actions:
         self._deadline = math.inf
         follower = _Follower(self, goal, mapped)
         r.state_hook = follower.on_state
+        self._follower = follower
         try:
             while True:
                 try:
@@ -752,6 +767,16 @@ class Actions:
                     follower.step()
         finally:
             r.state_hook = None
+            self._follower = None
+
+    def target_arrived(self) -> None:
+        """A new teach target is in (call where it was stored, as for the state hook): a
+        follow goal whose robot runs the state hook sends it now if the latest joint state
+        has not been used for a command yet, rather than on the next state (0-10 ms
+        later)."""
+        follower = self._follower
+        if follower is not None:
+            follower.on_target()
 
     # ---- Algorithm 1
     async def locate(self, params: dict[str, float]) -> dict[str, float]:

@@ -236,6 +236,7 @@ class ExecutorNode(Node):
             if name in msg.names:
                 target[i] = q[msg.names.index(name)]
         self._mapped = (target, self._target_stamp(msg.header.stamp_ns * 1e-9))
+        self.actions.target_arrived()  # following: out now if the latest state carried none
 
     def _target_stamp(self, stamp: float) -> float:
         """The time the deadman ages a target from: its stamp, or (a source on another clock,

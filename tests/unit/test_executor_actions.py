@@ -612,15 +612,18 @@ class HookedWorld(FakeWorld):
         self.sent_in_hook = 0
         self.fed = asyncio.Event()
 
+    async def push_state(self) -> None:
+        await FakeWorld.wait_state(self)  # one state of the fake's world
+        self.in_hook = True
+        try:
+            self.took_state()
+        finally:
+            self.in_hook = False
+        self.fed.set()
+
     async def feed(self, until: Callable[[], bool]) -> None:
         while not until():
-            await FakeWorld.wait_state(self)  # one state of the fake's world
-            self.in_hook = True
-            try:
-                self.took_state()
-            finally:
-                self.in_hook = False
-            self.fed.set()
+            await self.push_state()
 
     async def wait_state(self) -> None:
         self.fed.clear()
@@ -689,6 +692,44 @@ async def test_follow_from_the_state_hook_faults_when_states_stop() -> None:
     assert not res.success and res.cause == "fault: joint states lost (none for 0.2 s)"
     assert 0.15 < waited < 1.0
     assert world.sent_in_hook > 30 and world.sent_in_hook == len(world.sent) - 1
+
+
+async def test_follow_sends_a_new_target_at_once_if_the_latest_state_carried_no_command() -> None:
+    """Targets arriving between joint states (30 Hz against 100 Hz) go out as they arrive
+    when the latest state carried no command, else on the next state, and unchanged (small
+    steps: no limit applies)."""
+    s = settings()
+    world = HookedWorld(s)
+    q0 = world.joints()
+    latest: list[tuple[np.ndarray, float] | None] = [None]
+    actions = Actions(world, s)
+    task = asyncio.ensure_future(actions.run(goal("follow"), lambda: latest[0]))
+    outcomes = {True: 0, False: 0}  # the state carried a command -> count
+    for i in range(150):
+        await world.push_state()
+        used = bool(world.sent) and world.sent[-1][0] == world.now()
+        # About 30 Hz, plus some right after a state that carried a (tick) command.
+        if i < 10 or not (i % 3 == 0 or (used and i % 2 == 0)):
+            continue
+        q = q0 + 0.002 * (i // 3) * np.array([1.0, 0, 0, 1.0, 0, 0, 0])
+        latest[0] = (q, world.now())
+        n = len(world.sent)
+        actions.target_arrived()
+        if used:
+            assert len(world.sent) == n, f"state {i}: a second command on one state"
+            await world.push_state()  # it goes out with the next one
+            assert len(world.sent) == n + 1
+        else:
+            assert len(world.sent) == n + 1, f"state {i}: the target waited for a state"
+            assert world.sent[-1][0] == world.now()  # on the latest state's time
+        np.testing.assert_allclose(world.sent[-1][1], q, atol=1e-12)
+        outcomes[used] += 1
+    print(f"targets sent at once {outcomes[False]}, with the next state {outcomes[True]}")
+    assert outcomes[True] >= 5 and outcomes[False] >= 5, outcomes
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    assert actions._follower is None and world.state_hook is None
 
 
 async def test_follow_waits_for_the_first_target_then_times_out() -> None:
