@@ -9,18 +9,19 @@ frames as they do in use) and move the arm by a few mrad each (the executor rate
 joint speed). A command is matched to its frame by content: the mapped targets of frame k
 (``teach/mapped/right``, whose stamp is frame k's) equal the command's positions.
 
-The executor does not forward targets as they arrive: in follow mode it commands once per
-tick of the robot's clock (``command_rate_hz``, 50 Hz), woken by joint states. So there
-are two pipeline figures:
+In follow mode the executor commands on joint states, at most once per state: a target
+goes out as it arrives when the latest state has carried no command yet, else with the
+next state; without new targets it resends at ``command_rate_hz`` (50 Hz). So there are
+two pipeline figures:
 
 - ``event``: the robot publishes a joint state (advancing its clock by one frame) as soon as
   frame k's mapped targets arrive, so the executor's tick does not wait. Path: raw ->
   smoother -> mapper -> (here) -> joint state -> executor -> command: three processing hops
   and five transfers. Legs: raw -> mapped (as it reaches this process), and joint state ->
   command.
-- ``clocked``: as deployed. Joint states stream at the simulator's 100 Hz on the wall clock,
-  the executor ticks on every second one; the latency includes the wait for the next tick
-  (0-20 ms).
+- ``clocked``: as deployed. Joint states stream at the simulator's 100 Hz on the wall clock;
+  the latency includes, for a target that finds the latest state used, the wait for the
+  next one (0-10 ms).
 
 Peers (three relay processes forwarding bytes of each hop's message size, measured
 interleaved with the pipeline): ``bare``: source -> r1 -> r2 -> r3 -> sink (three hops, four
@@ -856,7 +857,7 @@ def report(rows: list[dict[str, Any]], tracking: dict[str, Any] | None) -> None:
              f"p99 <= {TARGET_P99_MS:g}: {verdict(r['event.e2e']['p99_ms'] <= TARGET_P99_MS)}"),
             ("  leg: raw -> mapped (smoother, mapper)", "event.to_mapped", ""),
             ("  leg: joint state -> command (executor)", "event.state_to_cmd", ""),
-            ("pipeline clocked (50 Hz ticks): raw -> command", "clocked.e2e",
+            ("pipeline clocked (states at 100 Hz): raw -> command", "clocked.e2e",
              f"p50 x{r['ratio_clocked_p50_vs_bare']:.1f} of bare; p99 <= {TARGET_P99_MS:g}: "
              f"{verdict(r['clocked.e2e']['p99_ms'] <= TARGET_P99_MS)}"),
             ("  leg: raw -> mapped", "clocked.to_mapped", ""),
