@@ -364,6 +364,10 @@ class Simulator:
         self._cmd_t = [-math.inf, -math.inf]  # arrival (sim time) of each arm's last command
         self._cmd_stamp = [-math.inf, -math.inf]  # the time that command was computed for
         self._cmd_dt = [0.0, 0.0]
+        # How long after its last command a stream counts as ended: 1.5 times the longer of
+        # its last two intervals, so a controller that alternates (10 ms, 20 ms: targets
+        # between regular ticks) is not taken for one that stopped at every long gap.
+        self._cmd_wait = [0.0, 0.0]
         self._goal_moving = [False, False]
         self._moving = False
         self.reset(seed)
@@ -441,16 +445,17 @@ class Simulator:
         goal = self._goal
         if self._goal_moving[0] or self._goal_moving[1]:
             # Streamed goals: extrapolate each at its velocity until the next command is due
-            # (1.5 intervals, for jitter); if none came, the stream has ended: the last
-            # command is the goal again where the arm can still stop there (a trajectory
-            # ends exactly where it was sent), and otherwise the arm stops where it can.
+            # (1.5 times the longer of its last two intervals, for jitter); if none came,
+            # the stream has ended: the last command is the goal again where the arm can
+            # still stop there (a trajectory ends exactly where it was sent), and otherwise
+            # the arm stops where it can.
             now = self.data.time
             goal = self._goal_eff
             goal[:] = self._goal
             for i, sl in enumerate(self._arm_slices):
                 if self._goal_moving[i]:
                     age = now - self._cmd_t[i]
-                    if age > 1.5 * self._cmd_dt[i] + 1e-9:
+                    if age > self._cmd_wait[i] + 1e-9:
                         self._v_goal[sl] = 0.0
                         self._goal_moving[i] = False
                         self._end_stream(sl)
@@ -517,9 +522,9 @@ class Simulator:
         100 Hz): commands that follow each other within :data:`STREAM_GAP_S` give the goal a
         velocity; the target follows the goal extrapolated at that velocity until the next
         command is due, without the lag a stop-at-every-goal profile would add. When the
-        commands stop (1.5 intervals), the last one is the goal, unless the arm is moving too
-        fast to stop there (a stream cut while moving): it then stops as soon as it can,
-        rather than overshoot and come back.
+        commands stop (1.5 times the longer of the last two intervals), the last one is the
+        goal, unless the arm is moving too fast to stop there (a stream cut while moving): it
+        then stops as soon as it can, rather than overshoot and come back.
 
         ``stamp`` (s, sim clock) is the time the command was computed for (its header stamp):
         the goal's speed is measured between stamps rather than between arrivals, so
@@ -541,7 +546,9 @@ class Simulator:
         if 0.0 < gap <= STREAM_GAP_S:
             vmax = self._vmax[sl]
             self._v_goal[sl] = np.minimum(np.maximum((goal - old) / gap, -vmax), vmax)
+            before = self._cmd_dt[i] if self._goal_moving[i] else 0.0
             self._cmd_dt[i] = gap
+            self._cmd_wait[i] = 1.5 * max(gap, before)
             self._goal_moving[i] = True
         elif gap != 0.0:  # a pause, or stamps that went back (a new controller): no stream
             self._v_goal[sl] = 0.0
@@ -849,6 +856,7 @@ class Simulator:
         self._v_goal = np.zeros(14)
         self._cmd_t = [-math.inf, -math.inf]
         self._cmd_stamp = [-math.inf, -math.inf]
+        self._cmd_wait = [0.0, 0.0]
         self._goal_moving = [False, False]
         self._stop_rates()
         mujoco.mj_forward(m, d)

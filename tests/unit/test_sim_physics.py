@@ -186,6 +186,25 @@ def test_a_stream_cut_while_moving_stops_at_once_without_coming_back() -> None:
     np.testing.assert_allclose(sim.arm_positions("right"), last, atol=1e-4)
 
 
+def test_a_stream_alternating_short_and_long_intervals_does_not_end_between_them() -> None:
+    """A follower sending on targets between its regular ticks streams at 10 and 20 ms
+    intervals in turn: the goal keeps its speed through every long interval (it would
+    stop for 5 ms in each if the end were 1.5 times the last interval only). Once the
+    commands stop, the stream ends."""
+    sim = Simulator("assembly")
+    q = sim.arm_positions("right")
+    ended = 0
+    for i in range(40):
+        q = q + np.array([0.3, 0.2, 0, 0.3, 0, 0, 0]) * (0.01 if i % 2 else 0.02)  # 0.3 rad/s
+        sim.set_joint_targets("right", q, stamp=sim.time)
+        for _ in range(10 if i % 2 else 20):
+            sim.step(1)
+            ended += i > 1 and not sim._goal_moving[0]
+    assert ended == 0, f"the stream ended {ended} ms between commands"
+    sim.step(40)
+    assert not sim._goal_moving[0]
+
+
 def test_bunched_commands_keep_their_stamped_speed() -> None:
     """Commands computed 10 ms apart but arriving in pairs 1 ms apart (a busy controller,
     transport jitter) stream at the speed of their stamps, not at dq over the arrival gap."""
