@@ -369,6 +369,7 @@ class Simulator:
         # between regular ticks) is not taken for one that stopped at every long gap.
         self._cmd_wait = [0.0, 0.0]
         self._goal_moving = [False, False]
+        self._unconfirmed = [False, False]  # a stream ended but not yet known to be lost
         self._moving = False
         self.reset(seed)
 
@@ -446,9 +447,8 @@ class Simulator:
         if self._goal_moving[0] or self._goal_moving[1]:
             # Streamed goals: extrapolate each at its velocity until the next command is due
             # (1.5 times the longer of its last two intervals, for jitter); if none came,
-            # the stream has ended: the last command is the goal again where the arm can
-            # still stop there (a trajectory ends exactly where it was sent), and otherwise
-            # the arm stops where it can.
+            # the stream has ended and the last command is the goal again (so the arm ends
+            # exactly where it was sent).
             now = self.data.time
             goal = self._goal_eff
             goal[:] = self._goal
@@ -458,10 +458,20 @@ class Simulator:
                     if age > self._cmd_wait[i] + 1e-9:
                         self._v_goal[sl] = 0.0
                         self._goal_moving[i] = False
-                        self._end_stream(sl)
+                        self._unconfirmed[i] = True
                         goal[sl] = self._goal[sl]
                     elif age > 0.0:
                         goal[sl] += self._v_goal[sl] * age
+        if self._unconfirmed[0] or self._unconfirmed[1]:
+            # A stream silent for longer than any stream's interval is lost (a cut link, a
+            # dead controller), not paused between commands: an arm still moving away from
+            # its last goal stops where it can instead of coming back to it.
+            now = self.data.time
+            for i, sl in enumerate(self._arm_slices):
+                if self._unconfirmed[i] and now - self._cmd_t[i] > STREAM_GAP_S:
+                    self._unconfirmed[i] = False
+                    self._end_stream(sl)
+                    goal[sl] = self._goal[sl]
         err = goal - self._act[self._act_sl]
         dist = np.abs(err)
         # Relative to the (moving) goal: the fastest speed from which the target can still
@@ -523,8 +533,9 @@ class Simulator:
         velocity; the target follows the goal extrapolated at that velocity until the next
         command is due, without the lag a stop-at-every-goal profile would add. When the
         commands stop (1.5 times the longer of the last two intervals), the last one is the
-        goal, unless the arm is moving too fast to stop there (a stream cut while moving): it
-        then stops as soon as it can, rather than overshoot and come back.
+        goal. Once they have stopped for longer than any stream's interval
+        (:data:`STREAM_GAP_S`: the stream is lost, e.g. a cut link), an arm still moving away
+        from that goal stops as soon as it can rather than come back to it.
 
         ``stamp`` (s, sim clock) is the time the command was computed for (its header stamp):
         the goal's speed is measured between stamps rather than between arrivals, so
@@ -555,6 +566,7 @@ class Simulator:
             self._goal_moving[i] = False
         self._cmd_t[i] = now
         self._cmd_stamp[i] = t_cmd
+        self._unconfirmed[i] = False
         self._moving = True
 
     def hold(self, arm: str) -> None:
@@ -570,6 +582,7 @@ class Simulator:
         i = self._arm_index[arm]
         self._cmd_t[i] = self._cmd_stamp[i] = -math.inf
         self._goal_moving[i] = False
+        self._unconfirmed[i] = False
         d.ctrl[self._ctrl_pos[sl]] = 0.0
         d.ctrl[self._ctrl_vel[sl]] = 0.0
         d.ctrl[self._ctrl_ff[sl]] = 0.0
@@ -858,6 +871,7 @@ class Simulator:
         self._cmd_stamp = [-math.inf, -math.inf]
         self._cmd_wait = [0.0, 0.0]
         self._goal_moving = [False, False]
+        self._unconfirmed = [False, False]
         self._stop_rates()
         mujoco.mj_forward(m, d)
         self.step(int(round(TARE_SETTLE_S / m.opt.timestep)))
