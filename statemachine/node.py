@@ -118,7 +118,8 @@ class SequencerConfig(NodeConfig):
     still_lag_frames: int = _SEG.still_lag_frames  # frames the still speed is measured over
     release_distance_m: float = _SEG.release_distance_m  # hand-object distance meaning let go
     release_frames: int = _SEG.release_frames  # frames beyond it before a let-go counts
-    max_missing_frames: int = _SEG.max_missing_frames  # K missing frames tolerated mid-demo
+    max_missing_frames: int = _SEG.max_missing_frames  # K frames without the hand (or, beyond max_hidden_frames, the block) tolerated mid-demo
+    max_hidden_frames: int = _SEG.max_hidden_frames  # frames the block may go unseen while the hand is at it or holds it
 
     def __post_init__(self) -> None:
         super().__post_init__()

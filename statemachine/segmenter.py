@@ -23,9 +23,16 @@ The rule, per demonstration:
   away from the target). Stamped at the last frame the hand was still within the
   grasp distance. If the object is resting at the target at that moment the end
   is reported as "placed" instead (the teacher let go before M still frames).
-* **abort, reason "lost_tracking"** when the hand or the object is missing for more
-  than ``max_missing_frames`` (K) consecutive frames during a demonstration.
-  Stamped at the last frame with both detections.
+* **abort, reason "lost_tracking"** when the hand is missing for more than
+  ``max_missing_frames`` (K) consecutive frames during a demonstration, or the object
+  for more than ``max_hidden_frames`` with the hand seen (it is then in the hand, hidden
+  by it). Stamped at the last frame with both detections.
+
+Missing frames before a start: up to K neither break nor extend the N-run; more clear
+it, except that once the run is complete (armed) the object may stay unseen for up to
+``max_hidden_frames`` while the hand stays near where it rested. A hand closing on a
+block hides it, and the block is often next seen already lifted; the start is then still
+stamped at the first frame of the run.
 
 A start is stamped at the first frame the hand is *seen* at the object: if the
 detections of the actual first frames are missing, the stamp is that much later.
@@ -87,6 +94,12 @@ class SegmenterConfig:
     release_frames: int = 3
     # K: consecutive frames with a missing hand or object that are tolerated.
     max_missing_frames: int = 5
+    # Frames the object may stay unseen while the hand is seen at it: from the end of the
+    # N-run (the hand within the release distance of where the object rested) and during
+    # a demonstration (the object is in the hand). A hand closing on a small block hides
+    # it from the camera: the synthetic teacher's hides the 21-pixel block for up to about
+    # 1 s. 45 frames is 1.5 s at 30 fps.
+    max_hidden_frames: int = 45
 
     def __post_init__(self) -> None:
         for name in ("grasp_distance_m", "moved_distance_m", "place_distance_m",
@@ -98,8 +111,10 @@ class SegmenterConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-        if not (isinstance(self.max_missing_frames, int) and self.max_missing_frames >= 0):
-            raise ValueError(f"max_missing_frames must be an integer >= 0, got {self.max_missing_frames!r}")
+        for name in ("max_missing_frames", "max_hidden_frames"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 0):
+                raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
         if self.release_distance_m <= self.grasp_distance_m:
             raise ValueError("release_distance_m must be larger than grasp_distance_m (hysteresis)")
 
@@ -214,7 +229,7 @@ class Segmenter:
             self._history.append((self._index, stamp_ns, obj))
 
         if hand is None or obj is None:
-            return self._on_missing()
+            return self._on_missing(hand)
         self._missing = 0
         dist = float(np.linalg.norm(hand - obj))
         if self._phase is _Phase.RECORDING:
@@ -227,9 +242,9 @@ class Segmenter:
 
     # ------------------------------------------------------------------ phases
 
-    def _on_missing(self) -> list[SegmentOutput]:
+    def _on_missing(self, hand: np.ndarray | None) -> list[SegmentOutput]:
         self._missing += 1
-        if self._missing <= self.config.max_missing_frames:
+        if self._missing <= self.config.max_missing_frames or self._hidden_by_hand(hand):
             return []  # a short dropout neither breaks nor extends anything
         if self._phase is _Phase.RECORDING:
             idx, stamp = self._last_good
@@ -238,6 +253,17 @@ class Segmenter:
         if self._phase in (_Phase.IDLE, _Phase.ARMED):
             self._clear_run()
         return []
+
+    def _hidden_by_hand(self, hand: np.ndarray | None) -> bool:
+        """Only the object is unseen, and the hand is where it would hide it: at the object
+        it has reached (armed) or holding it (recording); up to ``max_hidden_frames``."""
+        cfg = self.config
+        if hand is None or self._missing > cfg.max_hidden_frames:
+            return False
+        if self._phase is _Phase.RECORDING:
+            return True
+        return (self._phase is _Phase.ARMED and self._rest is not None
+                and float(np.linalg.norm(hand - self._rest)) < cfg.release_distance_m)
 
     def _clear_run(self, phase: _Phase = _Phase.IDLE) -> None:
         self._phase = phase

@@ -251,6 +251,42 @@ def test_start_after_missing_frames_is_the_first_seen_near_frame() -> None:
     assert start.index == g + 4
 
 
+def _hidden_grasp(hidden: int, hand_leaves: bool = False, cfg: SegmenterConfig | None = None
+                  ) -> tuple[Track, list[SegmentOutput]]:
+    """One demonstration whose block goes unseen for ``hidden`` frames once the hand has been
+    at it for the N-run (the hand closing on it hides it), optionally while the hand is seen
+    far away instead."""
+    tr = Track()
+    demo(tr, A)
+    stamps, hands, objects = tr.arrays()
+    first = tr.grasps[0] + SegmenterConfig().grasp_frames
+    objects[first:first + hidden] = np.nan
+    if hand_leaves:
+        hands[first + 2:first + hidden] = HOME
+    assert np.linalg.norm(objects[first + hidden] - A) > SegmenterConfig().moved_distance_m, (
+        "the block must be next seen lifted")
+    return tr, segment_series(stamps, hands, objects, B, cfg)
+
+
+def test_a_block_hidden_by_the_hand_at_it_keeps_the_grasp() -> None:
+    tr, outs = _hidden_grasp(20)
+    check(outs, tr)
+    assert outs[0].index == tr.grasps[0]
+    # Without the allowance the run is cleared and the start comes when the block is seen.
+    tr, strict = _hidden_grasp(20, cfg=SegmenterConfig(max_hidden_frames=0))
+    assert strict[0].kind == "start" and strict[0].index >= tr.grasps[0] + 25
+
+
+@pytest.mark.parametrize("why", ["hidden longer than allowed", "the hand left"])
+def test_a_block_hidden_too_long_or_with_the_hand_gone_clears_the_run(why: str) -> None:
+    if why == "the hand left":
+        tr, outs = _hidden_grasp(20, hand_leaves=True)
+    else:
+        tr, outs = _hidden_grasp(20, cfg=SegmenterConfig(max_hidden_frames=10))
+    starts = [o for o in outs if o.kind == "start"]
+    assert not starts or starts[0].index > tr.grasps[0] + TOL, why
+
+
 def test_pausing_above_the_target_is_not_a_place() -> None:
     tr = Track()
     demo(tr, A, carry=60)  # slow carry: the block hovers above B before the press
@@ -273,20 +309,36 @@ def test_a_skeleton_glitch_is_not_a_let_go() -> None:
     check(outs, tr)
 
 
-def test_long_loss_of_tracking_aborts_and_the_next_demo_still_works() -> None:
+@pytest.mark.parametrize("lost", ["hand", "object"])
+def test_long_loss_of_tracking_aborts_and_the_next_demo_still_works(lost: str) -> None:
     tr = Track()
     demo(tr, A)
     demo(tr, A)
     stamps, hands, objects = tr.arrays()
     mid = (tr.grasps[0] + tr.ends[0]) // 2
-    k = SegmenterConfig().max_missing_frames
-    objects[mid:mid + k + 1] = np.nan  # one frame longer than tolerated
+    cfg = SegmenterConfig()
+    if lost == "hand":
+        hands[mid:mid + cfg.max_missing_frames + 1] = np.nan  # one frame longer than tolerated
+    else:  # the hand is seen: the block is in it, hidden, for one frame longer than tolerated
+        objects[mid:mid + cfg.max_hidden_frames + 1] = np.nan
     outs = segment_series(stamps, hands, objects, B)
     assert [o.kind for o in outs] == ["start", "abort", "start", "end"]
     abort = outs[1]
     assert abort.reason == "lost_tracking"
     assert abort.index == mid - 1  # the last frame with both detections
     assert abs(outs[2].index - tr.grasps[1]) <= TOL
+
+
+def test_a_block_hidden_in_the_hand_during_the_carry_is_not_lost() -> None:
+    tr = Track()
+    demo(tr, A)
+    stamps, hands, objects = tr.arrays()
+    mid = (tr.grasps[0] + tr.ends[0]) // 2
+    objects[mid - 10:mid + 10] = np.nan  # 20 frames, four times max_missing_frames
+    check(segment_series(stamps, hands, objects, B), tr)
+    strict = SegmenterConfig(max_hidden_frames=0)
+    assert [o.kind for o in segment_series(stamps, hands, objects, B, strict)][:2] == [
+        "start", "abort"]
 
 
 def test_hand_hovering_without_moving_the_object_starts_nothing() -> None:
@@ -394,6 +446,7 @@ def test_bad_shapes_are_rejected() -> None:
     {"grasp_frames": 0},
     {"still_frames": 2.5},
     {"max_missing_frames": -1},
+    {"max_hidden_frames": -1},
     {"release_distance_m": 0.05},  # not larger than the grasp distance
 ])
 def test_config_is_validated(kwargs: dict) -> None:
