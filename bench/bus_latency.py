@@ -287,6 +287,7 @@ def measure(n: int, loaded: bool, typed: TypedDriver, bare: BareDriver) -> list[
                 row[f"{name}_woken_p50_ms"] = pct(woke, 50)
                 row[f"{name}_count"] = len(pairs)
             row["added_p50_us"] = (row["typed_p50_ms"] - row["bare_p50_ms"]) * 1e3
+            row["added_per_hop_p50_us"] = row["added_p50_us"] / 2  # a round trip is two hops
             row["ratio_p50"] = row["typed_p50_ms"] / row["bare_p50_ms"]
             row["woken_ratio_p50"] = row["typed_woken_p50_ms"] / row["bare_woken_p50_ms"]
             rows.append(row)
@@ -295,7 +296,11 @@ def measure(n: int, loaded: bool, typed: TypedDriver, bare: BareDriver) -> list[
 
 def verdict(row: dict) -> str:
     if row["payload"] == "64 B":
-        return f"added <= 100 us: {'ok' if row['added_p50_us'] <= 100 else 'MISSED'}"
+        # The issue says "the typed hop adds at most 100 us"; a round trip is two hops, so
+        # both readings are shown.
+        per_trip = "ok" if row["added_p50_us"] <= 100 else "MISSED"
+        per_hop = "ok" if row["added_per_hop_p50_us"] <= 100 else "MISSED"
+        return f"added <= 100 us: per round trip {per_trip}, per hop {per_hop}"
     if row["payload"] == "300 KB":
         return f"ratio <= 1.20: {'ok' if row['ratio_p50'] <= 1.2 else 'MISSED'}"
     return ""
@@ -321,14 +326,15 @@ def main() -> int:
         typed.close()
         bare.close()
     header = (f"{'payload':>8} {'cond':>6} {'bare p50':>9} {'bare p99':>9} {'copy p50':>9} "
-              f"{'typed p50':>10} {'typed p99':>10} {'added p50':>10} {'ratio':>6} "
+              f"{'typed p50':>10} {'typed p99':>10} {'added p50':>10} {'per hop':>9} {'ratio':>6} "
               f"{'woken: bare':>12} {'typed':>8} {'ratio':>6}  target")
     print(header)
     print("-" * len(header))
     for r in rows:
         print(f"{r['payload']:>8} {r['condition']:>6} {r['bare_p50_ms']:8.3f}ms "
               f"{r['bare_p99_ms']:8.3f}ms {r['copy_p50_ms']:8.3f}ms {r['typed_p50_ms']:9.3f}ms "
-              f"{r['typed_p99_ms']:9.3f}ms {r['added_p50_us']:8.1f}us {r['ratio_p50']:6.2f} "
+              f"{r['typed_p99_ms']:9.3f}ms {r['added_p50_us']:8.1f}us {r['added_per_hop_p50_us']:7.1f}us "
+              f"{r['ratio_p50']:6.2f} "
               f"{r['bare_woken_p50_ms']:10.3f}ms {r['typed_woken_p50_ms']:6.3f}ms "
               f"{r['woken_ratio_p50']:6.2f}  {verdict(r)}")
     out = Path(args.out)
