@@ -146,11 +146,13 @@ class Pinger(Node):
         out = []
         for i in range(n + WARMUP):
             self._waiting = fut = self.loop.create_future()
-            t0 = time.perf_counter()
-            pub.put(msg)
             try:
-                # asyncio.timeout, not wait_for: wait_for (3.11) wraps the wait in a task
+                # asyncio.timeout, not wait_for: wait_for (3.11) wraps the wait in a task.
+                # Armed before the put, as the bare driver clears its event before: driver
+                # work after the put would compete with the echo for a loaded machine's CPU.
                 async with asyncio.timeout(2):
+                    t0 = time.perf_counter()
+                    pub.put(msg)
                     arrived = await fut
             except TimeoutError:
                 continue  # lost under load: not a round trip
