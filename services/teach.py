@@ -8,8 +8,8 @@ of the task machine: it puts the executor in follow mode (again if a deadman end
 pairs smoothed skeletons with detections by stamp, segments them
 (:mod:`statemachine.pairing`, :mod:`statemachine.segmenter`) and publishes ``task/segment``.
 A small operator node sends the ``teach`` command, prints each demonstration's start, end
-and duration and exits 0 once ``--demos`` demonstrations have ended (1 on timeout, 2 when a
-node is missing).
+and duration and exits 0 once ``--demos`` demonstrations have ended (1 on timeout or when
+the teacher has finished with ends still missing, 2 when a node is missing).
 
 No learner runs: the sequencer counts each ended demo as stored (``wait_demo_stored``
 false) and, after the last one, enters ``learn`` and says so once on ``task/cmd``; nobody
@@ -45,6 +45,11 @@ from services.runtime import DEFAULT_PORT, BusConfig, Node, NodeConfig, run_node
 
 log = logging.getLogger("lfd.teach")
 
+# Wall seconds the operator waits for missing ends after the teacher has finished: its last
+# end is segmented about half a second after the block is set down, and the teacher
+# withdraws and rests for seconds after that.
+FINISHED_GRACE_S = 10.0
+
 
 # --------------------------------------------------------------------------- operator
 
@@ -58,12 +63,18 @@ class TeachOperator(Node):
     outputs = ("task_cmd",)
 
     def __init__(self, demos: int, skill: str = "assembly", timeout_s: float = 0.0,
-                 printer: Callable[[str], None] = print, bus: BusConfig | None = None) -> None:
+                 printer: Callable[[str], None] = print, bus: BusConfig | None = None,
+                 teacher_finished: Callable[[], bool] | None = None,
+                 grace_s: float = FINISHED_GRACE_S) -> None:
         super().__init__(NodeConfig(name="teach_operator"), bus)
         self.want = demos
         self.skill = skill
         self.timeout_s = timeout_s
         self.printer = printer
+        # Once the teacher has made all its demonstrations, the ends still missing will not
+        # come (one was aborted, say): give up after grace_s rather than wait for the timeout.
+        self.teacher_finished = teacher_finished
+        self.grace_s = grace_s
         self.segments: list[SegmentEvent] = []
         self.ends = 0
         self._starts: dict[str, int] = {}
@@ -98,17 +109,29 @@ class TeachOperator(Node):
 
     async def main(self) -> int:
         deadline = time.monotonic() + self.timeout_s if self.timeout_s else math.inf
+        finished_at = math.inf  # when the teacher was first seen finished
         while not self._done.is_set():
-            if time.monotonic() > deadline:
+            now = time.monotonic()
+            if now > deadline:
                 self.printer(f"timeout: {self.ends} of {self.want} demonstrations segmented")
                 return 1
+            if self.teacher_finished is not None and self.teacher_finished():
+                finished_at = min(finished_at, now)
+                if now - finished_at >= self.grace_s:
+                    self.printer(f"the teacher has finished its demonstrations: {self.ends} of "
+                                 f"{self.want} segmented ({self._aborts()})")
+                    return 1
             if not self.teaching.is_set():
                 # Repeated until the sequencer says it teaches: the first one may go out
                 # before the routes to it are up.
                 self.cmd_out.put(TaskCommand(command="teach", skill=self.skill))
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._done.wait(), 1.0)
+                await asyncio.wait_for(self._done.wait(), min(1.0, max(self.grace_s, 0.05)))
         return 0
+
+    def _aborts(self) -> str:
+        aborts = [ev.reason for ev in self.segments if ev.event == "abort"]
+        return f"aborted: {', '.join(aborts)}" if aborts else "none aborted"
 
 
 # --------------------------------------------------------------------------- assembly
@@ -217,7 +240,15 @@ async def run_session(opt: TeachOptions, bus: BusConfig,
     nodes = build_nodes(opt, bus)
     timeout = opt.timeout_s or 60.0 + 20.0 * opt.demos / (opt.speed if not opt.fast else 1.0)
     skill = getattr(nodes["sequencer"].config, "skill", "assembly")
-    nodes["operator"] = operator = TeachOperator(opt.demos, skill, timeout, printer, bus)
+    person = nodes["teacher"].teacher  # type: ignore[attr-defined]
+
+    def teacher_finished() -> bool:
+        # Only once every demonstration is planned: before that, asking for the end time
+        # would plan the rest here and now, on the loop all these nodes share.
+        return person.planned >= person.demos and person.finished
+
+    nodes["operator"] = operator = TeachOperator(opt.demos, skill, timeout, printer, bus,
+                                                 teacher_finished=teacher_finished)
     tasks: dict[str, asyncio.Task[int]] = {}
     try:
         for name in ["sim_bridge", "smoother", "mapper", "executor", "perception", "sequencer",

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 
 import numpy as np
 import pytest
@@ -243,3 +244,21 @@ async def test_sequencer_pairs_frames_and_detections_by_stamp(bus) -> None:
     # No learner: each end counted as stored, so the second demo was taken and then learning
     # was asked for (once); nobody answers, so the sequencer waits in learn.
     assert probe.states[-1] == "learn", probe.states
+
+
+async def test_the_operator_gives_up_once_the_teacher_has_finished(bus) -> None:
+    """With the teacher done and ends still missing (an aborted demo), ``lfd teach`` ends
+    after the grace period with exit 1 and says so, instead of waiting for its timeout."""
+
+    finished = {"now": False}
+    lines: list[str] = []
+    op = teach.TeachOperator(2, timeout_s=60.0, printer=lines.append, bus=bus,
+                             teacher_finished=lambda: finished["now"], grace_s=0.3)
+    task = asyncio.create_task(op.run(install_signals=False))
+    await asyncio.sleep(1.0)
+    assert not task.done(), "gave up before the teacher had finished"
+    finished["now"] = True
+    t0 = time.monotonic()
+    code = await asyncio.wait_for(task, 10.0)
+    assert code == 1 and time.monotonic() - t0 < 3.0
+    assert lines and "the teacher has finished its demonstrations: 0 of 2 segmented" in lines[-1]
