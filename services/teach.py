@@ -241,14 +241,8 @@ async def run_session(opt: TeachOptions, bus: BusConfig,
     timeout = opt.timeout_s or 60.0 + 20.0 * opt.demos / (opt.speed if not opt.fast else 1.0)
     skill = getattr(nodes["sequencer"].config, "skill", "assembly")
     person = nodes["teacher"].teacher  # type: ignore[attr-defined]
-
-    def teacher_finished() -> bool:
-        # Only once every demonstration is planned: before that, asking for the end time
-        # would plan the rest here and now, on the loop all these nodes share.
-        return person.planned >= person.demos and person.finished
-
     nodes["operator"] = operator = TeachOperator(opt.demos, skill, timeout, printer, bus,
-                                                 teacher_finished=teacher_finished)
+                                                 teacher_finished=lambda: person.finished)
     tasks: dict[str, asyncio.Task[int]] = {}
     try:
         for name in ["sim_bridge", "smoother", "mapper", "executor", "perception", "sequencer",

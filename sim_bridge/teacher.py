@@ -1069,8 +1069,10 @@ class Teacher:
 
     @property
     def finished(self) -> bool:
-        """All demonstrations are over."""
-        return self._next_t + self._lead >= self.end_time
+        """All demonstrations are over. Never plans: until the last demonstration is planned
+        (which happens before it plays) it cannot be over, and asking for the end time then
+        would plan the rest at once (about half a second each, on the caller's loop)."""
+        return self.planned >= self.demos and self._next_t + self._lead >= self.end_time
 
     @property
     def lead(self) -> float:
