@@ -11,8 +11,9 @@ joint speed). A command is matched to its frame by content: the mapped targets o
 
 In follow mode the executor commands on joint states, at most once per state: a target
 goes out as it arrives when the latest state has carried no command yet, else with the
-next state; without new targets it resends at ``command_rate_hz`` (50 Hz). So there are
-two pipeline figures:
+next state; without new targets it repeats the last one at ``command_rate_hz`` (50 Hz) if the
+safety layer cut it short, else after ``follow_keepalive_s`` (40 ms). So there are two
+pipeline figures:
 
 - ``event``: the robot publishes a joint state (advancing its clock by one frame) as soon as
   frame k's mapped targets arrive, so the executor's tick does not wait. Path: raw ->
@@ -21,7 +22,9 @@ two pipeline figures:
   command.
 - ``clocked``: as deployed. Joint states stream at the simulator's 100 Hz on the wall clock;
   the latency includes, for a target that finds the latest state used, the wait for the
-  next one (0-10 ms).
+  next one (0-10 ms). Its commands are split into those sent as the targets arrived (the
+  command carries the stamp of a joint state put before the targets arrived here: the three
+  hops alone, the issue's path) and those that went out with a later state.
 
 Peers (three relay processes forwarding bytes of each hop's message size, measured
 interleaved with the pipeline): ``bare``: source -> r1 -> r2 -> r3 -> sink (three hops, four
@@ -291,6 +294,7 @@ class Rig:
         self._state_stop: threading.Event | None = None
         self._state_thread: threading.Thread | None = None
         self.clock: Callable[[], int] = time.time_ns  # robot time while states stream
+        self.state_times: list[tuple[int, int]] = []  # clocked mode: (stamp, put ns) of each state
 
     def close(self) -> None:
         self.stop_states()
@@ -363,7 +367,9 @@ class Rig:
                 if delay > 0:
                     time.sleep(delay)
                 self.robot_ns = self.clock()
-                self.js_pub.put(self.joint_state(self.robot_ns))
+                js = self.joint_state(self.robot_ns)
+                self.state_times.append((self.robot_ns, time.perf_counter_ns()))
+                self.js_pub.put(js)
 
         self._state_thread = threading.Thread(target=loop, name="joint states", daemon=True)
         self._state_thread.start()
@@ -482,6 +488,7 @@ class Rig:
         self.mode = "clocked"
         self.mapped.clear()
         self.cmds.clear()
+        self.state_times.clear()
         self.start_states()
         time.sleep(0.05)
         self.follow()
@@ -500,8 +507,12 @@ class Rig:
         finally:
             self.stop_states()
             self.mode = ""
-        res: dict[str, list[float]] = {"e2e": [], "to_mapped": [], "ticks_waited": []}
+        res: dict[str, list[float]] = {"e2e": [], "to_mapped": [], "ticks_waited": [],
+                                       "on_arrival": [], "with_state": []}
         cmds = list(self.cmds)
+        # The executor stamps a command with the joint state it went out on (robot time).
+        state_stamp = np.array([st for st, _ in self.state_times], dtype=np.int64)
+        state_put = np.array([t for _, t in self.state_times], dtype=np.int64)
         if not cmds:
             return res, len(sent)
         t_cmd = np.array([c[0] for c in cmds])
@@ -523,10 +534,17 @@ class Rig:
                 self.clocked_misses[why] = self.clocked_misses.get(why, 0) + 1
                 continue
             t_c = t_cmd[hits[0]]
+            s_c = cmds[hits[0]][1]
             res["e2e"].append((t_c - t0) * 1e-6)
             res["to_mapped"].append((m[0] - t0) * 1e-6)
             # Commands between the targets' arrival here and theirs (0: the next tick).
             res["ticks_waited"].append(float(np.sum((t_cmd > m[0]) & (t_cmd < t_c))))
+            # Sent as the targets arrived (the three hops alone): stamped with a state put
+            # before they reached this process (as they reached the executor). Otherwise it
+            # waited for, and went out with, a later state.
+            k = int(np.argmin(np.abs(state_stamp - s_c))) if len(state_stamp) else -1
+            on_arrival = k >= 0 and abs(int(state_stamp[k]) - s_c) < 1000 and state_put[k] < m[0]
+            res["on_arrival" if on_arrival else "with_state"].append((t_c - t0) * 1e-6)
         return res, missed
 
 
@@ -721,6 +739,9 @@ def summarise(cond: str, acc: dict[str, list[float]], missed: dict[str, int],
     row["ratio_event_p50_vs_bare"] = ev["p50_ms"] / bare["p50_ms"]
     row["ratio_event_p50_vs_bare5"] = ev["p50_ms"] / row["bare5"]["p50_ms"]
     row["ratio_clocked_p50_vs_bare"] = cl["p50_ms"] / bare["p50_ms"]
+    row["ratio_clocked_on_arrival_p50_vs_bare"] = row["clocked.on_arrival"]["p50_ms"] / bare["p50_ms"]
+    n_cl = row["clocked.on_arrival"]["n"] + row["clocked.with_state"]["n"]
+    row["clocked_on_arrival_share"] = row["clocked.on_arrival"]["n"] / n_cl if n_cl else math.nan
     row["ratio_event_p50_vs_bare5_loop"] = ev["p50_ms"] / row["bare5_loop"]["p50_ms"]
     row["smoother_update_us"] = cost.get(SMOOTHER_CASE, math.nan)
     row["smoother_update_min_us"] = cost.get(f"{SMOOTHER_CASE} min", math.nan)
@@ -861,6 +882,10 @@ def report(rows: list[dict[str, Any]], tracking: dict[str, Any] | None) -> None:
              f"p50 x{r['ratio_clocked_p50_vs_bare']:.1f} of bare; p99 <= {TARGET_P99_MS:g}: "
              f"{verdict(r['clocked.e2e']['p99_ms'] <= TARGET_P99_MS)}"),
             ("  leg: raw -> mapped", "clocked.to_mapped", ""),
+            ("  sent as the targets arrived (3 hops)", "clocked.on_arrival",
+             f"{r['clocked_on_arrival_share'] * 100:.0f}% of commands; p50 "
+             f"x{r['ratio_clocked_on_arrival_p50_vs_bare']:.2f} of bare"),
+            ("  sent with a joint state", "clocked.with_state", ""),
         ]
         for label, key, target in lines:
             s = r[key]

@@ -66,6 +66,7 @@ class ActionSettings:
     deadman_s: float = 0.2  # safety: a target older than this (s) is stale: hold
     follow_engage_rad: float = 0.15  # follow: a target this far (rad, any of S0-E1) from the arm is caught up with slowly
     follow_catch_up_fraction: float = 0.25  # follow: fraction of the speed limit used until the arm has caught up
+    follow_keepalive_s: float = 0.04  # follow: a target reached unchanged is repeated once this long (s) passed without a fresh one (so within it plus a joint-state period), not every tick (0: every tick)
     state_timeout_s: float = 1.0  # wall s without a joint state during motion: fault, hold
     table_z: float = -0.18  # table surface height in the base frame (m)
     block_height: float = 0.025  # brick body height without studs (m)
@@ -130,6 +131,9 @@ class ActionSettings:
             raise ValueError(f"arm must be one of {ARMS}, got {self.arm!r}")
         if not 20.0 <= self.command_rate_hz <= 200.0:
             raise ValueError("command_rate_hz must be in [20, 200] (the robot needs >= 20 Hz)")
+        if not 0.0 <= self.follow_keepalive_s <= 0.04:
+            raise ValueError("follow_keepalive_s must be in [0, 0.04] s (with 100 Hz joint states "
+                             "the robot then hears at least every 50 ms: it needs >= 20 Hz)")
         positive = (
             "max_step", "deadman_s", "state_timeout_s", "block_height", "tcp_offset",
             "approach_height", "line_speed", "descend_speed", "fine_speed", "min_move_s",
@@ -437,6 +441,8 @@ class _Follower:
         self.started = False
         self.sent = 0
         self.sent_stamp = -math.inf  # stamp of the newest target forwarded
+        self.sent_at = -math.inf  # robot time of the last command
+        self.sent_exact = False  # the last command was the target itself (nothing limited)
         # Until the arm has once come within follow_engage_rad of the targets (a teacher who
         # is elsewhere, a restarted executor) it closes the gap at a fraction of the speed.
         self.caught_up = False
@@ -499,8 +505,17 @@ class _Follower:
         a._check_state()
         latest = self.mapped()
         fresh = latest is not None and latest[1] > self.sent_stamp
-        if not fresh and r.now() < r.next_tick_due():
-            return
+        if not fresh:
+            now = r.now()
+            if now < r.next_tick_due():
+                return
+            if (self.sent_exact and latest is not None and now - latest[1] <= s.deadman_s
+                    and now - self.sent_at < s.follow_keepalive_s):
+                # The arm already has this very target, not limited: repeating it moves
+                # nothing, and it would use up the state that the next fresh target (due
+                # within a frame) could go out on at once. Staleness is still checked at
+                # every tick, and a limited target is still repeated at the tick rate.
+                return
         r.mark_tick()
         self.state_used = True  # whatever follows sends (a hold or the target) or fails
         if latest is None or r.now() - latest[1] > s.deadman_s:
@@ -526,6 +541,8 @@ class _Follower:
         cmd = r.send(q, stamp, 1.0 if self.caught_up else s.follow_catch_up_fraction)
         self.sent += 1
         self.sent_stamp = stamp
+        self.sent_at = r.now()
+        self.sent_exact = not cmd.held and not cmd.clamped.any()
         if cmd.held:
             # The safety layer refused the target (non-finite, wrong shape, clock jump): a
             # fault, so stop following rather than wait for a better one.

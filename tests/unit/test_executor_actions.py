@@ -505,16 +505,19 @@ class Teacher:
         self.nan_at = math.inf
         self.latest: tuple[np.ndarray, float] | None = None
         self.last_t = -math.inf
+        self.period = 1 / 30  # s between targets: 30 Hz like the Kinect chain
+        self.count = 0  # targets made
 
     def __call__(self) -> tuple[np.ndarray, float] | None:
         t = self.world.now()
-        # New targets at 30 Hz like the Kinect chain, while the teacher is "seen".
-        if t < self.until and t - self.last_t >= 1 / 30 - 1e-9:
+        # New targets at the period, while the teacher is "seen".
+        if t < self.until and t - self.last_t >= self.period - 1e-9:
             q = self.q0 + np.array([0.3, 0, 0, 0.2, 0, 0, 0]) * math.sin(t)
             if t >= self.nan_at:
                 q[2] = math.nan
             self.latest = (q, t)
             self.last_t = t
+            self.count += 1
         return self.latest
 
 
@@ -537,6 +540,32 @@ async def test_follow_tracks_targets_and_holds_when_they_go_stale() -> None:
     reaction = world.now() - teacher.last_t
     print(f"deadman reaction (fake clock): {reaction * 1e3:.0f} ms")
     assert s.deadman_s < reaction <= s.deadman_s + 1 / s.command_rate_hz + 1e-9
+    assert_every_command_safe(world, s)
+
+
+@pytest.mark.parametrize("hz", [30.0, 12.0])
+async def test_follow_repeats_a_reached_target_only_to_keep_the_robot_fed(hz: float) -> None:
+    """A target the arm can follow exactly goes out once: repeating it moves nothing and
+    would use up the joint state that the next fresh target could leave on at once. When
+    targets come further apart than follow_keepalive_s, the last one is repeated, so the
+    robot still gets a command at least that often."""
+    s = settings()
+    world = FakeWorld(s)
+    teacher = Teacher(world)
+    teacher.period, teacher.until = 1 / hz, 1.5
+    res = await Actions(world, s).run(goal("follow"), teacher)
+    assert not res.success and res.cause == "deadman: teach targets stale"
+    streaming = [(t, q) for t, q in world.sent if t <= teacher.last_t]
+    times = np.array([t for t, _ in streaming])
+    repeats = sum(np.array_equal(a, b) for (_, a), (_, b) in zip(streaming[:-1], streaming[1:], strict=True))
+    gaps = np.diff(times)
+    print(f"{hz:g} Hz targets: {len(streaming)} commands for {teacher.count}, {repeats} "
+          f"repeats, longest gap {gaps.max() * 1e3:.0f} ms")
+    assert gaps.max() <= s.follow_keepalive_s + STATE_DT + 1e-9
+    if 1 / hz < s.follow_keepalive_s:
+        assert repeats == 0 and len(streaming) == teacher.count
+    else:
+        assert repeats >= teacher.count - 2  # one keep-alive between each two targets
     assert_every_command_safe(world, s)
 
 
@@ -577,6 +606,9 @@ async def test_follow_closes_a_large_gap_slowly_then_tracks_at_full_speed() -> N
     assert 1.5 < caught_up < 5.0
     assert (speed[before] <= limit * s.follow_catch_up_fraction * (1 + 1e-6)).all()
     assert (speed[after] / limit).max() <= 1 + 1e-6
+    # A target the rate limit cut short is repeated at the command rate (it moves the arm
+    # on), not only when a fresh one comes.
+    assert np.diff(t_sent)[before].max() <= 1 / s.command_rate_hz + 1e-9
     # Tracking afterwards: the last command is the last target.
     expected = teacher.q0 + np.array([0.3, 0, 0, 0.2, 0, 0, 0]) * math.sin(teacher.last_t)
     assert np.abs(q_sent[-1] - expected).max() < 1e-9
@@ -670,7 +702,7 @@ async def test_follow_from_the_state_hook_sends_what_the_coroutine_would(end: st
         return res.cause, {k: v for k, v in res.detail.items() if k not in ("wall_s", "duration_s")}
 
     assert not res1.success and outcome(res0) == outcome(res1)
-    assert len(plain.sent) == len(hooked.sent) > 50
+    assert len(plain.sent) == len(hooked.sent) > 20
     for (t0, q0), (t1, q1) in zip(plain.sent[:-1], hooked.sent[:-1], strict=True):
         assert t0 == t1
         np.testing.assert_array_equal(q0, q1)
@@ -691,14 +723,15 @@ async def test_follow_from_the_state_hook_faults_when_states_stop() -> None:
     waited = time.monotonic() - t_stop
     assert not res.success and res.cause == "fault: joint states lost (none for 0.2 s)"
     assert 0.15 < waited < 1.0
-    assert world.sent_in_hook > 30 and world.sent_in_hook == len(world.sent) - 1
+    assert world.sent_in_hook > 20 and world.sent_in_hook == len(world.sent) - 1
 
 
 async def test_follow_sends_a_new_target_at_once_if_the_latest_state_carried_no_command() -> None:
     """Targets arriving between joint states (30 Hz against 100 Hz) go out as they arrive
     when the latest state carried no command, else on the next state, and unchanged (small
-    steps: no limit applies)."""
-    s = settings()
+    steps: no limit applies). Reached targets are repeated at every tick here
+    (follow_keepalive_s 0), so that many states carry a command."""
+    s = settings(follow_keepalive_s=0.0)
     world = HookedWorld(s)
     q0 = world.joints()
     latest: list[tuple[np.ndarray, float] | None] = [None]
@@ -742,7 +775,8 @@ async def test_follow_waits_for_the_first_target_then_times_out() -> None:
 def test_settings_are_validated() -> None:
     for bad in ({"arm": "middle"}, {"command_rate_hz": 5.0}, {"speed_scale": 0.0},
                 {"insert_abort_n": 10.0}, {"grasp_min_opening": 0.08}, {"deadman_s": -1.0},
-                {"home": [0.0] * 6}, {"press_axis_sign": 0.5}, {"line_speed": math.nan}):
+                {"home": [0.0] * 6}, {"press_axis_sign": 0.5}, {"line_speed": math.nan},
+                {"follow_keepalive_s": 0.1}, {"follow_keepalive_s": -0.01}):
         with pytest.raises(ValueError):
             ActionSettings(**bad)
     lim = ActionSettings(speed_scale=0.4).safety_limits()
