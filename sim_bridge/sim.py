@@ -337,11 +337,13 @@ class Simulator:
                         key=lambda i: int(m.sensor_adr[i]))
         n_hist = {int(m.sensor_history[i][0]) for i in ft_ids}
         self._ft_hist_n = n_hist.pop() if len(n_hist) == 1 else 0  # 0: no usable history
+        self._ft_mean_views: tuple[np.ndarray, np.ndarray] | None = None
         if self._ft_hist_n:
             n = self._ft_hist_n
             self._ft_hist_idx = np.stack([
                 int(m.sensor_historyadr[i]) + 2 + n + np.arange(3 * n).reshape(n, 3)
                 for i in ft_ids])
+            self._ft_mean_views = self._history_views()
         self._tare = {arm: np.zeros(6) for arm in baxter.ARMS}
         self.noise: SensorNoise | None = None  # set_sensor_noise() turns it on
         self._noise_rng = np.random.default_rng(seed)
@@ -402,6 +404,30 @@ class Simulator:
         """Simulated time in seconds since the last reset."""
         return float(self.data.time)
 
+    def _history_views(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(samples, out): the wrist samples in MuJoCo's history as a (sensor, sample, axis)
+        view and the wrist readings in sensordata as a (sensor, axis) view, when the layout
+        allows views (the usual case: blocks of equal size, readings side by side), so a
+        chunk's mean is one reduction into place instead of a gather and copies."""
+        idx, d = self._ft_hist_idx, self.data
+        if not isinstance(self._ft_idx, slice):
+            return None
+        first = idx[:, 0, 0]
+        stride = int(first[1] - first[0]) if len(first) > 1 else idx[0].size
+        block = np.arange(idx[0].size).reshape(idx[0].shape)
+        if stride < idx[0].size or not all(np.array_equal(idx[k], first[0] + k * stride + block)
+                                           for k in range(len(first))):
+            return None
+        hist = d.history[int(first[0]):int(idx.max()) + 1]  # checked above: in bounds
+        item = hist.itemsize
+        samples = np.lib.stride_tricks.as_strided(
+            hist, shape=idx.shape, strides=(stride * item, idx.shape[2] * item, item),
+            writeable=False)
+        out = d.sensordata[self._ft_idx].reshape(len(first), idx.shape[2])
+        if not (np.shares_memory(samples, d.history) and np.shares_memory(out, d.sensordata)):
+            return None
+        return samples, out
+
     @property
     def timestep(self) -> float:
         return float(self.model.opt.timestep)
@@ -425,7 +451,13 @@ class Simulator:
             elif k == self._ft_hist_n:
                 # The usual chunk: MuJoCo steps it in one call and has kept the samples.
                 mujoco.mj_step(m, d, nstep=k)
-                d.sensordata[idx] = d.history[self._ft_hist_idx].sum(axis=1).reshape(-1) * (1.0 / k)
+                views = self._ft_mean_views
+                if views is not None:
+                    samples, out = views
+                    np.add.reduce(samples, axis=1, out=out)
+                    out *= 1.0 / k
+                else:
+                    d.sensordata[idx] = d.history[self._ft_hist_idx].sum(axis=1).reshape(-1) * (1.0 / k)
             else:
                 total[:] = 0.0
                 for _ in range(k):

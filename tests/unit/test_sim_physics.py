@@ -380,20 +380,24 @@ def test_eval_layout_keeps_the_issue_ranges_and_noise_is_seeded() -> None:
 
 def test_wrist_readings_are_the_chunk_mean_from_mujoco_history() -> None:
     """A 10-step chunk reports each wrist sensor's mean over its steps from MuJoCo's sensor
-    history, the same as summing step by step (the path a partial chunk takes)."""
-    fast, slow = Simulator("assembly"), Simulator("assembly")
-    assert fast._ft_hist_n == 10
+    history, the same as summing step by step (the path a partial chunk takes): both through
+    the strided views of the history (the models' layout) and through the gather that any
+    other layout would take."""
+    fast, gather, slow = Simulator("assembly"), Simulator("assembly"), Simulator("assembly")
+    assert fast._ft_hist_n == 10 and fast._ft_mean_views is not None
+    gather._ft_mean_views = None  # the index gather
     slow._ft_hist_n = 0  # no history: the per-step loop
     q = np.array([0.3, -0.6, 0.2, 1.2, 0.0, 0.9, 0.0])
-    for sim in (fast, slow):
+    for sim in (fast, gather, slow):
         sim.set_joint_targets("right", q)
     readings = []
     for _ in range(60):  # the arm accelerates and swings: the readings change every step
-        for sim in (fast, slow):
+        for sim in (fast, gather, slow):
             sim.step(10)
         readings.append(np.abs(fast.wrist_wrench("right").force).max())
         for arm in baxter.ARMS:
-            a, b = fast.wrist_wrench(arm), slow.wrist_wrench(arm)
-            np.testing.assert_allclose(a.force, b.force, atol=1e-9)
-            np.testing.assert_allclose(a.torque, b.torque, atol=1e-9)
+            b = slow.wrist_wrench(arm)
+            for a in (fast.wrist_wrench(arm), gather.wrist_wrench(arm)):
+                np.testing.assert_allclose(a.force, b.force, atol=1e-9)
+                np.testing.assert_allclose(a.torque, b.torque, atol=1e-9)
     assert max(readings) > 0.5  # the comparison saw real forces, not zeros
