@@ -410,23 +410,19 @@ class Simulator:
         allows views (the usual case: blocks of equal size, readings side by side), so a
         chunk's mean is one reduction into place instead of a gather and copies."""
         idx, d = self._ft_hist_idx, self.data
-        if not isinstance(self._ft_idx, slice):
-            return None
+        # Each sensor's samples are one contiguous block (built so in __init__); a view needs
+        # the blocks equally spaced and the readings to be a slice of sensordata.
         first = idx[:, 0, 0]
-        stride = int(first[1] - first[0]) if len(first) > 1 else idx[0].size
-        block = np.arange(idx[0].size).reshape(idx[0].shape)
-        if stride < idx[0].size or not all(np.array_equal(idx[k], first[0] + k * stride + block)
-                                           for k in range(len(first))):
+        gaps = np.diff(first)
+        if not isinstance(self._ft_idx, slice) or (gaps.size and not (gaps == gaps[0]).all()):
             return None
-        hist = d.history[int(first[0]):int(idx.max()) + 1]  # checked above: in bounds
+        stride = int(gaps[0]) if gaps.size else 0
+        hist = d.history[int(first[0]):int(idx.max()) + 1]
         item = hist.itemsize
         samples = np.lib.stride_tricks.as_strided(
             hist, shape=idx.shape, strides=(stride * item, idx.shape[2] * item, item),
             writeable=False)
-        out = d.sensordata[self._ft_idx].reshape(len(first), idx.shape[2])
-        if not (np.shares_memory(samples, d.history) and np.shares_memory(out, d.sensordata)):
-            return None
-        return samples, out
+        return samples, d.sensordata[self._ft_idx].reshape(len(first), idx.shape[2])
 
     @property
     def timestep(self) -> float:

@@ -441,8 +441,6 @@ class _Follower:
         self.started = False
         self.sent = 0
         self.sent_stamp = -math.inf  # stamp of the newest target forwarded
-        self.sent_at = -math.inf  # robot time of the last command
-        self.sent_exact = False  # the last command was the target itself (nothing limited)
         # Until the arm has once come within follow_engage_rad of the targets (a teacher who
         # is elsewhere, a restarted executor) it closes the gap at a fraction of the speed.
         self.caught_up = False
@@ -509,8 +507,10 @@ class _Follower:
             now = r.now()
             if now < r.next_tick_due():
                 return
-            if (self.sent_exact and latest is not None and now - latest[1] <= s.deadman_s
-                    and now - self.sent_at < s.follow_keepalive_s):
+            last, sent_at = r.last_command, r.safety.last_sent_stamp
+            exact = last is not None and not last.held and not last.clamped.any()
+            if (exact and sent_at is not None and latest is not None
+                    and now - latest[1] <= s.deadman_s and now - sent_at < s.follow_keepalive_s):
                 # The arm already has this very target, not limited: repeating it moves
                 # nothing, and it would use up the state that the next fresh target (due
                 # within a frame) could go out on at once. Staleness is still checked at
@@ -541,8 +541,6 @@ class _Follower:
         cmd = r.send(q, stamp, 1.0 if self.caught_up else s.follow_catch_up_fraction)
         self.sent += 1
         self.sent_stamp = stamp
-        self.sent_at = r.now()
-        self.sent_exact = not cmd.held and not cmd.clamped.any()
         if cmd.held:
             # The safety layer refused the target (non-finite, wrong shape, clock jump): a
             # fault, so stop following rather than wait for a better one.
