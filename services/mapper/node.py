@@ -72,9 +72,10 @@ class MapperNode(Node):
     def on_frame(self, key: str, frame: SkeletonFrame) -> None:
         positions = frame.positions.numpy()
         states = frame.states.numpy()
-        result = map_frame(positions, states, self.mapping, self.config.arms)  # only these arms
         for arm in self.config.arms:
-            res = result.arms[arm]
+            # One arm at a time, each published as soon as it is mapped: the first arm's
+            # target does not wait for the second's mapping (~30-60 us on a cold CPU).
+            res = map_frame(positions, states, self.mapping, (arm,)).arms[arm]
             # The teacher's hand that drives this robot arm (the other one in mirror mode).
             human = arm if not self.mapping.mirror else ("left" if arm == "right" else "right")
             hand = positions[HAND[human]]
