@@ -27,6 +27,7 @@ COMMAND_MODULES = (
     "services.demo",
     "services.eval",
     "services.wiring",
+    "services.grasp_commands",
 )
 
 
@@ -89,6 +90,9 @@ def _setup_logging(verbose: bool) -> None:
         # transitions logs every state callback at INFO; the sequencer logs the transitions
         # themselves (with their causes), which is what people read.
         logging.getLogger("transitions").setLevel(logging.WARNING)
+        # PyOpenGL (under MuJoCo's EGL renderer) says at INFO that an optional speed-up is
+        # not installed: noise on every rendering command.
+        logging.getLogger("OpenGL").setLevel(logging.WARNING)
 
 
 # --------------------------------------------------------------------------- run / up / router
