@@ -116,7 +116,7 @@ class Run:
     t0: float
     bus: Bus
     restarts: list[tuple[str, str, str, float, float]] = field(default_factory=list)
-    back_after_s: float = math.inf  # the last kill: how long until the node ran again
+    back_after_s: float = math.inf  # the last kill: how long until the node was back (token or health)
 
     def say(self, text: str) -> None:
         print(f"[{time.monotonic() - self.t0:6.1f}s] {text}", flush=True)
@@ -177,7 +177,10 @@ class Run:
                                   f"{self.log(node)}")
         t_token = token["t"] - killed if token else math.nan
         self.restarts.append((phase, node, state or self.state(), t_token, back["t"] - killed))
-        self.back_after_s = back["t"] - killed
+        # Back from the first sign of it: its liveliness token (declared once it is set up,
+        # when the sequencer may hand it work again) often precedes its first health report
+        # by up to the 1 s health period.
+        self.back_after_s = min(back["t"], token["t"] if token else math.inf) - killed
         self.say(f"killed {node} (pid {pid}) in {state or '?'}: token back after "
                  f"{t_token:.1f} s, running (pid {back['pid']}) after {back['t'] - killed:.1f} s")
         return killed
@@ -375,7 +378,9 @@ def _check_still(run: Run, killed: float, what: str, until_s: float = math.inf) 
     restarted executor may legitimately move it again), whichever comes first."""
     time.sleep(HOLD_LIMIT_S + 1.5)
     run.poll()
-    hold_for = max(HOLD_LIMIT_S + 0.2, min(HOLD_LIMIT_S + 1.0, until_s))
+    # Up to 0.1 s before the restarted node was seen back: the monitor sees its token a
+    # little after the sequencer may have re-armed it.
+    hold_for = max(HOLD_LIMIT_S + 0.2, min(HOLD_LIMIT_S + 1.0, until_s - 0.1))
     d = time_to_still(run.events.of("js"), killed, STILL, hold_for=hold_for)
     run.say(f"{what}: arm at {d['speed_at']:.2f} rad/s, still (< {STILL} rad/s) after "
             f"{1e3 * d['reaction_s']:.0f} ms")
