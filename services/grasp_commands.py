@@ -18,12 +18,13 @@ grasp library (``grasps.json``, whose success counts ``pick`` updates). Results 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -33,6 +34,7 @@ if TYPE_CHECKING:
     from services.perception.grasps import GraspLibrary
     from services.perception.recogniser import Recogniser
     from sim_bridge.grasp_scan import PickResult
+    from sim_bridge.sim import Simulator
 
 DEFAULT_MODEL = "lfd-grasp-model"
 DEFAULT_OUT = "lfd-grasp-out"
@@ -128,17 +130,33 @@ def cmd_train(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+@contextlib.contextmanager
+def _filmed(sim: Simulator, video: str) -> Iterator[Simulator]:
+    """``sim`` itself, or with ``video`` a :class:`FilmedSim` writing the overview to it."""
+    if not video:
+        yield sim
+        return
+    from sim_bridge.sim_tools import FilmedSim
+
+    filmed = FilmedSim(sim, video)
+    try:
+        yield filmed  # type: ignore[misc]  # a Simulator in all but name
+    finally:
+        filmed.close()
+        _progress(f"video: {filmed.path} ({filmed.frames} frames, {filmed.frames / 15:.1f} s)")
+
+
 # --------------------------------------------------------------------------- teach
 
 
 def _teach_all(seed: int, recogniser: Recogniser, library: GraspLibrary, taught: list[dict],
-               out: Path) -> None:
+               out: Path, video: str = "") -> None:
     """Scan the bench of layout ``seed`` and teach every brick found its grasps (appended to
     ``library``, and described in ``taught``)."""
     from sim_bridge import grasp_scan as gs
 
     cfg = gs.ScanConfig()
-    with gs.new_sim(seed) as sim:
+    with gs.new_sim(seed) as bare, _filmed(bare, video) as sim:
         _progress(f"line scan of the bench (seed {seed})")
         scan = gs.line_scan(sim, cfg, recogniser, progress=_progress)
         _write_png(out / "teach_scan.png", gs.annotate(scan.frames, scan.objects))
@@ -179,7 +197,7 @@ def cmd_teach(args: argparse.Namespace) -> int:
     library = GraspLibrary()
     taught: list[dict] = []
     try:
-        _teach_all(args.seed, recogniser, library, taught, out)
+        _teach_all(args.seed, recogniser, library, taught, out, args.video)
     except (gs.MotionError, RuntimeError) as err:
         print(f"lfd grasp teach: {err}", file=sys.stderr)
         return EXIT_FAILED
@@ -237,7 +255,7 @@ def cmd_pick(args: argparse.Namespace) -> int:
     cfg = gs.ScanConfig()
     rows: list[dict] = []
     t0 = time.monotonic()
-    with gs.new_sim(args.seed) as sim:
+    with gs.new_sim(args.seed) as bare, _filmed(bare, args.video) as sim:
         for trial in range(args.trials):
             seed = args.seed + trial
             sim.reset(seed, gs.grasp_layout(seed))
@@ -337,3 +355,5 @@ def _model_seed_out(p: argparse.ArgumentParser, seed: int, seed_help: str) -> No
     p.add_argument("--model", default=DEFAULT_MODEL, help=f"model directory (default {DEFAULT_MODEL})")
     p.add_argument("--seed", type=int, default=seed, help=seed_help)
     p.add_argument("--out", default=DEFAULT_OUT, help=f"results directory (default {DEFAULT_OUT})")
+    p.add_argument("--video", default="", metavar="FILE.mp4",
+                   help="also film the robot (the overview camera, 15 frames per sim second)")

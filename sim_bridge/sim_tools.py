@@ -88,6 +88,52 @@ def _side_by_side(sim: Simulator, width: int, height: int) -> np.ndarray:
     return cv2.cvtColor(np.hstack([head, over]), cv2.COLOR_RGB2BGR)
 
 
+class FilmedSim:
+    """A :class:`Simulator` that films itself: while it steps, an overview frame goes to an mp4
+    every 1/``fps`` of sim time. For tools that drive the simulator directly (``lfd grasp``);
+    everything but ``step`` and ``close`` is the wrapped simulator's."""
+
+    def __init__(self, sim: Simulator, path: str | os.PathLike[str], fps: float = 15.0,
+                 width: int = 480, height: int = 360, camera: str = "overview") -> None:
+        if not fps > 0:
+            raise ValueError(f"fps must be > 0, got {fps}")
+        if camera not in sim.camera_names():
+            raise ValueError(f"camera {camera!r} is not in the scene (it has {sim.camera_names()})")
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), fps,
+                                       (width, height))
+        if not self._writer.isOpened():
+            raise OSError(f"could not open a video writer for {self.path}")
+        self._sim, self._camera, self._size = sim, camera, (width, height)
+        self._period = 1.0 / fps
+        self._next = sim.time  # sim time of the next frame
+        self.frames = 0
+
+    def step(self, n: int = 1) -> None:
+        sim = self._sim
+        if sim.time < self._next - self._period - 1e-9:  # reset: the clock started again
+            self._next = sim.time
+        while n > 0:
+            due = max(int(math.ceil((self._next - sim.time) / sim.timestep - 1e-9)), 0)
+            k = min(n, due) if due else 0
+            if k:
+                sim.step(k)
+                n -= k
+            if sim.time >= self._next - 1e-9:
+                rgb, _ = sim.render(self._camera, *self._size)
+                self._writer.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+                self.frames += 1
+                self._next += self._period
+
+    def close(self) -> None:
+        """Finish the video (the simulator stays open: its owner closes it)."""
+        self._writer.release()
+
+    def __getattr__(self, name: str):  # noqa: ANN204 (whatever the simulator has)
+        return getattr(self._sim, name)
+
+
 def snapshot(scene: str = "assembly", path_png: str | os.PathLike[str] = "sim_snapshot.png",
              seed: int = 0, width: int = 640, height: int = 480) -> Path:
     """Write a PNG with the head-camera view (left) and the overview (right)."""

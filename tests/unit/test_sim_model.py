@@ -204,3 +204,33 @@ def test_sim_tools_run_snapshot_and_video(tmp_path) -> None:
     cap.release()
     assert len(frames) == 5
     assert np.abs(frames[-1] - frames[0]).mean() > 0.1  # the arms moved
+
+
+def _mp4_frames(path) -> int:
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    cap.release()
+    return n
+
+
+def test_a_filmed_sim_writes_a_frame_per_period_of_sim_time_and_restarts_on_reset(tmp_path) -> None:
+    from sim_bridge.sim_tools import FilmedSim
+
+    with Simulator("grasp", seed=0) as sim:
+        with pytest.raises(ValueError, match="camera 'nowhere'"):
+            FilmedSim(sim, tmp_path / "x.mp4", camera="nowhere")
+        filmed = FilmedSim(sim, tmp_path / "film.mp4", fps=20, width=96, height=64)
+        filmed.step(7)  # a frame at 0 ms; none due at 1..7 ms
+        for _ in range(12):
+            filmed.step(33)  # steps that straddle frame times: 0.403 s in all
+        assert abs(sim.time - 0.403) < 1e-9 and filmed.frames == 9  # 0, 50, ..., 400 ms
+        sim.reset(1)
+        filmed.step(120)  # the clock starts again: frames at 0, 50, 100 ms
+        filmed.close()
+        assert filmed.frames == 12
+        assert filmed.gripper_opening("right") == sim.gripper_opening("right")  # the rest is sim's
+    assert _mp4_frames(tmp_path / "film.mp4") == 12
