@@ -10,7 +10,7 @@ from protocol.arrays import NDArray
 from protocol.baxter import ARMS, arm_joint_names
 from protocol.kinect import JOINT_INDEX, NOT_TRACKED
 from protocol.messages import Header, MappedJoints, SkeletonFrame
-from services.mapper.skeleton_map import DEFAULT_W1, MapperConfig, map_frame
+from services.mapper.skeleton_map import DEFAULT_W1, MapperConfig, map_frame_arms
 from services.runtime import Node, NodeConfig
 
 HAND = {"right": JOINT_INDEX["HandRight"], "left": JOINT_INDEX["HandLeft"]}
@@ -72,10 +72,10 @@ class MapperNode(Node):
     def on_frame(self, key: str, frame: SkeletonFrame) -> None:
         positions = frame.positions.numpy()
         states = frame.states.numpy()
-        for arm in self.config.arms:
-            # One arm at a time, each published as soon as it is mapped: the first arm's
-            # target does not wait for the second's mapping (~30-60 us on a cold CPU).
-            res = map_frame(positions, states, self.mapping, (arm,)).arms[arm]
+        # Each arm is published as soon as it is mapped: the first arm's target does not
+        # wait for the second's mapping.
+        for res in map_frame_arms(positions, states, self.mapping, self.config.arms):
+            arm = res.arm
             # The teacher's hand that drives this robot arm (the other one in mirror mode).
             human = arm if not self.mapping.mirror else ("left" if arm == "right" else "right")
             hand = positions[HAND[human]]

@@ -31,7 +31,7 @@ Pure: arrays in, arrays out; no I/O.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -431,12 +431,16 @@ def describe(code: int, detail: float, cfg: MapperConfig) -> str:
 _NO_JOINT = [math.nan] * 3
 
 
-def map_frame(positions: np.ndarray, states: np.ndarray | None = None,
-              config: MapperConfig | None = None, arms: Sequence[str] = ARMS) -> MapResult:
-    """Map one skeleton frame (25, 3) (states (25,) or None) to the robot ``arms`` (default
-    both). Never returns NaN angles: an arm that cannot be mapped has ``ok=False``,
-    ``angles=None`` and a reason. Same results as :func:`map_batch` on the one frame, computed
-    with plain float maths (the vectorised path costs ~0.5 ms per frame in numpy overhead)."""
+def map_frame_arms(positions: np.ndarray, states: np.ndarray | None = None,
+                   config: MapperConfig | None = None, arms: Sequence[str] = ARMS
+                   ) -> Iterator[ArmResult]:
+    """One skeleton frame (25, 3) (states (25,) or None) mapped to the robot ``arms`` (default
+    both), one :class:`ArmResult` at a time in Baxter's arm order: the frame is checked and
+    prepared once, and each arm is mapped only when asked for, so a caller can publish the
+    first arm before the second is computed. Never NaN angles: an arm that cannot be mapped
+    has ``ok=False``, ``angles=None`` and a reason. Same results as :func:`map_batch` on the
+    one frame, computed with plain float maths (the vectorised path costs ~0.5 ms per frame
+    in numpy overhead)."""
     cfg = config or MapperConfig()
     p = np.asarray(positions, dtype=np.float64)
     if p.shape != (N_JOINTS, 3):
@@ -451,18 +455,27 @@ def map_frame(positions: np.ndarray, states: np.ndarray | None = None,
         good = _accepted_states(cfg)
         joints = [xyz if s in good else _NO_JOINT
                   for xyz, s in zip(joints, st.reshape(N_JOINTS).tolist(), strict=True)]
-    out: dict[str, ArmResult] = {}
-    for arm in ARMS:
-        if arm not in arms:
-            continue
+    return _arm_results(joints, cfg, [arm for arm in ARMS if arm in arms])
+
+
+def _arm_results(joints: list, cfg: MapperConfig, arms: list[str]) -> Iterator[ArmResult]:
+    # A generator of its own, so that map_frame_arms checks its input when called, not when
+    # first iterated.
+    for arm in arms:
         q, code, detail = _map_arm(_FloatOps, joints, arm, cfg)
         if code == Reason.OK:
             raw = np.array(q)
-            out[arm] = ArmResult(arm, True, "", clamp_to_limits(raw) if cfg.clamp else raw.copy(),
-                                 raw)
+            yield ArmResult(arm, True, "", clamp_to_limits(raw) if cfg.clamp else raw.copy(), raw)
         else:
             why = describe(code, detail, cfg)
-            out[arm] = ArmResult(arm, False, f"robot {arm} arm (teacher's "
-                                             f"{_teacher_side(arm, cfg.mirror)}): {why}")
+            yield ArmResult(arm, False, f"robot {arm} arm (teacher's "
+                                        f"{_teacher_side(arm, cfg.mirror)}): {why}")
+
+
+def map_frame(positions: np.ndarray, states: np.ndarray | None = None,
+              config: MapperConfig | None = None, arms: Sequence[str] = ARMS) -> MapResult:
+    """Map one skeleton frame (25, 3) (states (25,) or None) to the robot ``arms`` (default
+    both): :func:`map_frame_arms`, all arms at once."""
+    out = {a.arm: a for a in map_frame_arms(positions, states, config, arms)}
     reasons = "; ".join(a.reason for a in out.values() if not a.ok)
     return MapResult(all(a.ok for a in out.values()), reasons, out.get("right"), out.get("left"))
