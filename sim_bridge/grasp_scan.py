@@ -358,9 +358,8 @@ def sightings_in(frame: Frame, index: int, bench_z: float, cfg: ScanConfig,
     """The whole (not clipped) boxes of a frame, on the bench and recognised."""
     if recogniser is not None:
         rcfg = recogniser.config
-    boxes, mask = rec.find_objects(frame.rgb, frame.background, rcfg)
-    boxes = [b for b in boxes if not b.clipped]  # cut by the border: centre and angle are off
-    crops = [rec.crop_object(frame.rgb, mask, b, rcfg) for b in boxes]
+    found = rec.extract_objects(frame.rgb, frame.background, rcfg)
+    boxes, crops = [b for b, _ in found], [c for _, c in found]
     preds = recogniser.predict_many(crops) if recogniser is not None and crops else [None] * len(crops)
     out = []
     z = bench_z + cfg.plane_height

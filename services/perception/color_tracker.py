@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from services.perception.grasps import fold_pi
 from sim_bridge.cameras import Intrinsics, backproject, from_camera
 
 # One HSV box: (h_lo, s_lo, v_lo, h_hi, s_hi, v_hi), inclusive, H in 0-180, S and V in 0-255.
@@ -190,10 +191,7 @@ def _rect_yaw(xy: np.ndarray) -> tuple[np.ndarray, float, tuple[float, float]]:
     if h > w:  # make the angle that of the long side
         yaw += math.pi / 2
         w, h = h, w
-    yaw = math.atan2(math.sin(2 * yaw), math.cos(2 * yaw)) / 2  # wrap modulo pi
-    if yaw <= -math.pi / 2:
-        yaw += math.pi
-    return np.array([cx, cy]), yaw, (w, h)
+    return np.array([cx, cy]), fold_pi(yaw), (w, h)
 
 
 def top_height(z: np.ndarray, bin_width: float) -> tuple[float, int]:

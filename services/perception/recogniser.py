@@ -271,6 +271,16 @@ def crop_object(image: np.ndarray, mask: np.ndarray | None, box: Box,
     return ObjectCrop(rgb, cm)
 
 
+def extract_objects(image: np.ndarray, background: np.ndarray | None = None,
+                    config: RecogniserConfig = DEFAULT_CONFIG, include_clipped: bool = False
+                    ) -> list[tuple[Box, ObjectCrop]]:
+    """Every object of an image (largest first) with its upright crop; boxes cut by the image
+    border are left out unless ``include_clipped`` (their centre and angle are off)."""
+    boxes, mask = find_objects(image, background, config)
+    return [(b, crop_object(image, mask, b, config)) for b in boxes
+            if include_clipped or not b.clipped]
+
+
 def as_crop(item: ObjectCrop | np.ndarray, what: str = "crop") -> ObjectCrop:
     """An :class:`ObjectCrop`, or a plain RGB image taken whole as one object."""
     if isinstance(item, ObjectCrop):
@@ -475,12 +485,11 @@ class Recogniser:
                   include_clipped: bool = False) -> list[tuple[Box, Prediction]]:
         """Extract every object of an image and classify it; ValueError when there is none."""
         self._need_fit()
-        boxes, mask = find_objects(image, background, self.config)
-        boxes = [b for b in boxes if include_clipped or not b.clipped]
-        if not boxes:
+        found = extract_objects(image, background, self.config, include_clipped)
+        if not found:
             raise ValueError("no objects found in the image")
-        crops = [crop_object(image, mask, b, self.config) for b in boxes]
-        return list(zip(boxes, self.predict_many(crops), strict=True))
+        return list(zip([b for b, _ in found], self.predict_many([c for _, c in found]),
+                        strict=True))
 
     # ----------------------------------------------------------------------- persistence
 
