@@ -143,7 +143,7 @@ def _filmed(sim: Simulator, video: str) -> Iterator[Simulator]:
         yield filmed  # type: ignore[misc]  # a Simulator in all but name
     finally:
         filmed.close()
-        _progress(f"video: {filmed.path} ({filmed.frames} frames, {filmed.frames / 15:.1f} s)")
+        _progress(f"video: {filmed.path} ({filmed.frames} frames, {filmed.frames / filmed.fps:.1f} s)")
 
 
 # --------------------------------------------------------------------------- teach

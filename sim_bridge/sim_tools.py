@@ -106,6 +106,7 @@ class FilmedSim:
         if not self._writer.isOpened():
             raise OSError(f"could not open a video writer for {self.path}")
         self._sim, self._camera, self._size = sim, camera, (width, height)
+        self.fps = fps
         self._period = 1.0 / fps
         self._next = sim.time  # sim time of the next frame
         self.frames = 0
@@ -116,7 +117,7 @@ class FilmedSim:
             self._next = sim.time
         while n > 0:
             due = max(int(math.ceil((self._next - sim.time) / sim.timestep - 1e-9)), 0)
-            k = min(n, due) if due else 0
+            k = min(n, due)
             if k:
                 sim.step(k)
                 n -= k
