@@ -17,3 +17,12 @@ JOINT_INDEX: dict[str, int] = {name: i for i, name in enumerate(KINECT_JOINTS)}
 NOT_TRACKED = 0
 INFERRED = 1
 TRACKED = 2
+
+# The simulator's teaching puppet (Simulator.pose_puppet point names) and the Kinect joints
+# that pose it: what the synthetic teacher and a replayed recording send on sim/puppet.
+PUPPET_JOINTS: dict[str, str] = {
+    "head": "Head", "neck": "Neck", "spine_shoulder": "SpineShoulder", "spine_base": "SpineBase",
+    "shoulder_left": "ShoulderLeft", "shoulder_right": "ShoulderRight",
+    "elbow_left": "ElbowLeft", "elbow_right": "ElbowRight",
+    "hand_left": "HandLeft", "hand_right": "HandRight",
+}

@@ -28,6 +28,7 @@ COMMAND_MODULES = (
     "services.eval",
     "services.wiring",
     "services.grasp_commands",
+    "services.follow",
 )
 
 

@@ -35,7 +35,8 @@ def cmd_skeleton_replay(args: argparse.Namespace) -> int:
     if not Path(args.file).is_file():
         print(f"lfd skeleton-replay: no such file {args.file}", file=sys.stderr)
         return 2
-    table = {"file": args.file, "rate_hz": args.rate, "speed": args.speed, "loop": args.loop}
+    table = {"file": args.file, "rate_hz": args.rate, "speed": args.speed, "loop": args.loop,
+             "hold_first_s": args.hold_first, "puppet": args.puppet}
     if args.name:
         table["name"] = args.name
     try:
@@ -79,6 +80,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="frames per second; 0 = recorded timestamps (default 30)")
     p.add_argument("--speed", type=positive_float, default=1.0, help="playback speed factor (default 1)")
     p.add_argument("--loop", action="store_true", help="play again from the start, until Ctrl-C")
+    p.add_argument("--hold-first", type=non_negative_float, default=0.0, metavar="S",
+                   help="repeat the first frame for S seconds before playing (default 0)")
+    p.add_argument("--puppet", action="store_true",
+                   help="also pose the simulator's teaching puppet (sim/puppet) from the frames")
     p.add_argument("--name", help="node instance name (default skeleton_replay)")
     add_bus_flags(p)
     p.set_defaults(func=cmd_skeleton_replay)

@@ -60,7 +60,15 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from protocol.baxter import ARMS, LOWER, UPPER
-from protocol.kinect import INFERRED, JOINT_INDEX, KINECT_JOINTS, N_JOINTS, NOT_TRACKED, TRACKED
+from protocol.kinect import (
+    INFERRED,
+    JOINT_INDEX,
+    KINECT_JOINTS,
+    N_JOINTS,
+    NOT_TRACKED,
+    PUPPET_JOINTS,
+    TRACKED,
+)
 from services.executor import ik
 from services.mapper.skeleton_map import MapperConfig, map_batch
 from sim_bridge.cameras import quat_to_matrix
@@ -124,12 +132,7 @@ GRASPING_PHASES = ("grasp", "carry", "hold")
 FROZEN_PHASES = ("grasp", "hold", "release")
 
 # Puppet point names (Simulator.pose_puppet keys) and the Kinect joints they come from.
-PUPPET_POINTS: dict[str, str] = {
-    "head": "Head", "neck": "Neck", "spine_shoulder": "SpineShoulder", "spine_base": "SpineBase",
-    "shoulder_left": "ShoulderLeft", "shoulder_right": "ShoulderRight",
-    "elbow_left": "ElbowLeft", "elbow_right": "ElbowRight",
-    "hand_left": "HandLeft", "hand_right": "HandRight",
-}
+PUPPET_POINTS = PUPPET_JOINTS
 
 _ARM_JOINTS = {
     side: tuple(J[f"{n}{side.capitalize()}"] for n in ("Shoulder", "Elbow", "Wrist", "Hand",

@@ -533,11 +533,17 @@ class _Follower:
         q, stamp = latest
         meas = r.joints()
         # The shoulder and elbow (S0-E1) sweep the arm; the wrist alone turns at full speed
-        # (the teacher's lead-in holds still while the mapper's fixed wrist is set).
-        if not self.caught_up and not needs_catch_up(q[:4], None if meas is None else meas[:4],
-                                                     s.follow_engage_rad):
-            self.caught_up = True
-            self.t_caught_up = r.now() - self.t_start
+        # (the teacher's lead-in holds still while the mapper's fixed wrist is set). Caught up
+        # when the arm is near the target, or when this goal's own commands are: an arm held
+        # off its target by contact (a teacher's pose that reaches into the table) would
+        # otherwise stay at the catch-up speed for the whole demonstration.
+        if not self.caught_up:
+            last = r.last_command.positions_sent if self.sent and r.last_command else None
+            if (not needs_catch_up(q[:4], None if meas is None else meas[:4], s.follow_engage_rad)
+                    or (last is not None
+                        and not needs_catch_up(q[:4], last[:4], s.follow_engage_rad))):
+                self.caught_up = True
+                self.t_caught_up = r.now() - self.t_start
         cmd = r.send(q, stamp, 1.0 if self.caught_up else s.follow_catch_up_fraction)
         self.sent += 1
         self.sent_stamp = stamp

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 
 import numpy as np
 
@@ -96,3 +97,47 @@ async def test_lfd_skeleton_replay_command(bus, kinect_dir) -> None:
         frames = await probe.take(rec.n_frames)
     for seq, f in frames.items():
         np.testing.assert_array_equal(f.positions.numpy(), _expected(rec, seq - 1)[0])
+
+
+class PuppetProbe(Node):
+    kind = "puppet_probe"
+    inputs = ("puppet",)
+
+    async def setup(self) -> None:
+        self.poses: list[object] = []
+        self.subscribe(self.keys.puppet, lambda key, msg: self.poses.append(msg), delivery="fifo")
+
+
+async def test_replay_holds_the_first_frame_until_released_and_poses_the_puppet(
+        bus, kinect_dir) -> None:
+    """``hold_first_s`` repeats frame 0 (stamps running on at the frame interval) until
+    ``release_hold``; then the recording plays, and each frame also poses the puppet."""
+    path = kinect_dir / "Ges01_wavehand.csv"
+    rec = read_kinect_csv(path)
+    probe, puppets = Probe(bus=bus), PuppetProbe(bus=bus)
+    replay = SkeletonReplayNode(SkeletonReplayConfig(file=str(path), rate_hz=60.0,
+                                                     hold_first_s=30.0, puppet=True), bus)
+    async with running(probe, puppets, replay):
+        await asyncio.sleep(0.5)
+        assert replay.play_started is None, "the hold ended by itself"
+        replay.release_hold()
+        t_release = time.monotonic()
+        await asyncio.wait_for(replay.finished.wait(), 10.0)
+        assert replay.play_started is not None and replay.play_started - t_release < 0.1
+        n_held = replay.frames_held
+        frames = await probe.take(n_held + rec.n_frames)
+    seqs = np.array(sorted(frames))
+    held = seqs[seqs <= n_held]
+    assert held.size >= 20  # 0.5 s of hold at 60 Hz, the probe's losses aside
+    for seq in held:
+        np.testing.assert_array_equal(frames[seq].positions.numpy(), _expected(rec, 0)[0])
+    played = seqs[seqs > n_held]
+    assert played.size >= rec.n_frames - 2
+    for seq in played[::10]:
+        i = seq - n_held - 1
+        np.testing.assert_array_equal(frames[seq].positions.numpy(), _expected(rec, i)[0])
+    stamps = np.array([frames[s].header.stamp_ns for s in seqs])
+    assert np.all(np.diff(stamps) > 0), "stamps run on through the hold"
+    assert np.diff(stamps).max() < 0.5e9, "no jump in stream time at the release"
+    n_poses = len(puppets.poses)
+    assert n_poses >= replay.frames_sent - 5, f"{n_poses} puppet poses for {replay.frames_sent} frames"

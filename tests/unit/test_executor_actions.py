@@ -582,6 +582,41 @@ async def test_follow_never_sends_a_nan_target() -> None:
     np.testing.assert_array_equal(world.sent[-1][1], before[-1])
 
 
+class BlockedWorld(FakeWorld):
+    """The fake arm with S1 stopped at ``wall`` (the hand on the table)."""
+
+    wall = math.inf
+
+    async def wait_state(self) -> None:
+        await super().wait_state()
+        self.qm[1] = min(self.qm[1], self.wall)
+
+
+async def test_follow_catches_up_by_its_commands_when_contact_holds_the_arm_off() -> None:
+    """A teacher whose pose reaches into the table: S1 stops 0.3 rad short of its target, so
+    the arm never comes within follow_engage_rad; once the goal's own commands are on the
+    target the follower counts as caught up and tracks at full speed, not at the catch-up
+    fraction for the rest of the demonstration."""
+    s = settings()
+    world = BlockedWorld(s)
+    teacher = Teacher(world)
+    teacher.q0 = teacher.q0 + np.array([0.0, 0.5, 0, 0, 0, 0, 0])
+    world.wall = teacher.q0[1] - 0.3
+    teacher.until = 6.0
+    res = await Actions(world, s).run(goal("follow"), teacher)
+    assert res.cause == "deadman: teach targets stale"
+    caught_up = res.detail["caught_up_s"]
+    assert math.isfinite(caught_up) and caught_up < 3.0, res.detail
+    assert world.qm[1] == pytest.approx(world.wall)  # still held off by the contact
+    t_sent = np.array([t for t, _ in world.sent])
+    q_sent = np.stack([q for _, q in world.sent])
+    speed = np.abs(np.diff(q_sent, axis=0)) / np.maximum(np.diff(t_sent), 1e-9)[:, None]
+    after = t_sent[1:] > caught_up + 0.05
+    limit = MAX_SPEED * s.speed_scale
+    assert (speed[after] / limit).max() > s.follow_catch_up_fraction * 1.05
+    assert_every_command_safe(world, s)
+
+
 async def test_follow_closes_a_large_gap_slowly_then_tracks_at_full_speed() -> None:
     """A teacher far from the arm (a restarted executor, a teacher standing elsewhere): the
     arm catches up at follow_catch_up_fraction of the speed limit, then tracks as usual."""
