@@ -8,8 +8,8 @@ keeps the executor following (a new follow goal whenever one ends) and records w
 over the bus: the mapped targets, the commands the safety layer let through, and the arm's
 measured joints.
 
-The replay holds the recording's first frame until the arm has reached its pose (the
-commands within ``CAUGHT_UP_RAD`` of it on S0-E1 and the arm still), for at most
+The replay holds the recording's first frame until the arm has reached its pose, or as near
+as the safety layer lets it (the commands settled, the arm still), for at most
 ``--lead-in`` seconds: from the home pose the
 executor catches up with a distant target at a fraction of the speed limit, and the
 recordings are only five to seven seconds long. Only the played part is scored.
@@ -50,7 +50,8 @@ MAPPED_NAMES = ("s0", "s1", "e0", "e1")
 LAGS_S = np.arange(0.0, 1.005, 0.01)  # candidate lags of the arm behind its targets (s)
 STALE_S = 0.2  # a target older than this at a sample is not scored (the executor's deadman)
 LIMITED_RAD = 1e-3  # a command this far from its target was cut short by the safety layer
-CAUGHT_UP_RAD = 0.02  # the arm is on the held first frame's pose: the recording may play
+CAUGHT_UP_RAD = 0.02  # the commands towards the held first frame have settled: play
+SETTLE_S = 0.3  # ... over this long
 
 
 # --------------------------------------------------------------------------- metrics (pure)
@@ -141,6 +142,8 @@ class FollowOperator(Node):
         self.names = arm_joint_names(arm)
         self.goals = 0
         self.follow_ends: list[str] = []
+        self.stopped = ""  # why following ended for good ("" while it goes on)
+        self.stopped_detail: dict[str, float] = {}
         self.mapped: list[tuple[float, bool, str, np.ndarray | None]] = []
         self.commands: list[tuple[float, np.ndarray]] = []
         self.states: list[tuple[float, np.ndarray]] = []
@@ -159,9 +162,17 @@ class FollowOperator(Node):
                                        arm=self.arm, timeout_s=3600.0))
 
     def on_result(self, key: str, msg: ExecutorResult) -> None:
-        if msg.action == "follow" and msg.goal_id == f"follow-{self.goals}" and self._state == "running":
-            self.follow_ends.append(msg.cause or "ok")
+        """Stale targets (a frame that could not be mapped, a slow hop) end a follow goal
+        and it is asked for again, as the sequencer does while teaching; anything else (the
+        collision net: the arm hit something) ends following, and the arm stays held."""
+        if msg.action != "follow" or msg.goal_id != f"follow-{self.goals}":
+            return
+        self.follow_ends.append(msg.cause or "ok")
+        if msg.cause.startswith(("deadman", "timeout")) and self._state == "running":
             self.follow()
+        else:
+            self.stopped = msg.cause
+            self.stopped_detail = dict(msg.detail)
 
     def on_mapped(self, key: str, msg: MappedJoints) -> None:
         q = self._arm_vector(tuple(msg.names), msg.positions.numpy()) if msg.ok else None
@@ -193,15 +204,19 @@ class FollowOperator(Node):
         return 0
 
     def caught_up(self, tolerance: float = CAUGHT_UP_RAD) -> bool:
-        """The latest command's S0-E1 are within ``tolerance`` of the latest mapped target and
-        the arm has settled (its last two joint states agree to 1 mrad): it is on the pose,
-        or as near as contact lets it (a pose that reaches into the table)."""
-        target = next((q for _, ok, _, q in reversed(self.mapped) if ok and q is not None), None)
-        if target is None or not self.commands or len(self.states) < 2:
+        """The arm has done what it can towards the held first frame: the commands of the
+        last 0.3 s are within ``tolerance`` of each other (on the target, or stopped short of
+        it by the safety layer's table guard) and the arm has settled (its last two joint
+        states agree to 1 mrad; contact may hold it off the command)."""
+        if not self.mapped or len(self.states) < 2 or not self.commands:
             return False
-        on_target = np.max(np.abs(self.commands[-1][1][MAPPED] - target[MAPPED])) < tolerance
+        t_last = self.commands[-1][0]
+        if t_last - self.commands[0][0] < SETTLE_S:
+            return False
+        recent = np.stack([q for t, q in self.commands if t >= t_last - SETTLE_S])
+        still = np.ptp(recent[:, MAPPED], axis=0).max() < tolerance
         settled = np.max(np.abs(self.states[-1][1] - self.states[-2][1])) < 1e-3
-        return bool(on_target and settled)
+        return bool(still and settled)
 
     def arrays(self, since: float) -> dict[str, np.ndarray]:
         """What was recorded from monotonic time ``since`` on, as arrays (t relative to it)."""
@@ -275,11 +290,15 @@ async def run_session(opt: FollowOptions, bus: BusConfig,
         op: FollowOperator = nodes["operator"]  # type: ignore[assignment]
         t_report = time.monotonic() + 1.0
         held = True
+        stop_reported = False
         while not tasks["replay"].done():
+            if op.stopped and not stop_reported:
+                stop_reported = True
+                printer(f"  following stopped: {op.stopped} {op.stopped_detail}")
             if held and op.caught_up():
                 replay.release_hold()  # type: ignore[attr-defined]
                 held = False
-                printer("  the arm is on the first frame's pose: playing")
+                printer("  the arm is on the first frame's pose (as near as it may go): playing")
             done = [n for n, t in tasks.items() if t.done() and n != "replay"]
             if done:
                 printer(f"lfd follow: node {done[0]} stopped early")
@@ -320,6 +339,7 @@ def summarise(opt: FollowOptions, nodes: dict[str, Node], since: float) -> dict[
         "mapped_frames": len(played), "mapped_ok": sum(ok for _, ok, _, _ in played),
         "not_mapped": dict(reasons.most_common()),
         "follow_goals": op.goals, "follow_ends": op.follow_ends,
+        "stopped": op.stopped, "stopped_detail": op.stopped_detail,
         **follow_metrics(data["target_t"], data["target_q"], data["state_t"], data["state_q"],
                          data["cmd_t"], data["cmd_q"]),
     }
@@ -399,9 +419,13 @@ def format_summary(s: dict[str, Any]) -> str:
             f"{k.upper()} {v:6.2f}" for k, v in s["rms_deg_at_best_lag"].items()))
     else:
         lines.append("no joint states scored against targets")
-    if s["follow_ends"]:
-        lines.append(f"follow goals renewed {len(s['follow_ends'])}: "
-                     + ", ".join(sorted(set(s["follow_ends"]))))
+    renewed = [c for c in s["follow_ends"] if c.startswith(("deadman", "timeout"))]
+    if renewed:
+        lines.append(f"follow goals renewed {len(renewed)}: " + ", ".join(sorted(set(renewed))))
+    if s.get("stopped"):
+        detail = ", ".join(f"{k} {v:g}" for k, v in s.get("stopped_detail", {}).items())
+        lines.append(f"following stopped: {s['stopped']} ({detail}); the arm was held where it "
+                     "was")
     return "\n".join(lines)
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import math
 import time
 from abc import ABC, abstractmethod
@@ -31,9 +32,13 @@ from protocol.baxter import ARMS, arm_joint_names
 from protocol.messages import EndpointState, ExecutorGoal, ObjectDetection, Trajectory
 from services.executor import ik, motions
 from services.executor.safety import (
+    TABLE_NEAR_M,
     SafeCommand,
     SafetyLimits,
     SafetyState,
+    TableGuard,
+    keep_above_table,
+    make_hold_here,
     make_safe_command,
     needs_catch_up,
 )
@@ -69,6 +74,10 @@ class ActionSettings:
     follow_keepalive_s: float = 0.04  # follow: a target reached unchanged is repeated once this long (s) passed without a fresh one (so within it plus a joint-state period), not every tick (0: every tick)
     state_timeout_s: float = 1.0  # wall s without a joint state during motion: fault, hold
     table_z: float = -0.18  # table surface height in the base frame (m)
+    table_x: list[float] = field(default_factory=lambda: [0.35, 1.45])  # table top's x extent in the base frame (m)
+    table_y: list[float] = field(default_factory=lambda: [-0.6, 0.6])  # table top's y extent in the base frame (m)
+    follow_near_table_fraction: float = 0.5  # follow: fraction of the speed limit while the last command was within 15 cm of the table keep-out (the arm lags less, and touches softer)
+    follow_table_clearance: float = 0.05  # follow: the gripper and wrist keep this far from the table top, above and beside it (m); < 0 turns the guard off
     block_height: float = 0.025  # brick body height without studs (m)
     stud_height: float = 0.006  # stud height on top of a brick (m)
     tcp_offset: float = 0.055  # tool point along the hand z axis (m)
@@ -159,8 +168,16 @@ class ActionSettings:
             raise ValueError("speed_scale and joint_speed_fraction must be in (0, 1]")
         if not 0 < self.follow_catch_up_fraction <= 1:
             raise ValueError("follow_catch_up_fraction must be in (0, 1]")
+        if not 0 < self.follow_near_table_fraction <= 1:
+            raise ValueError("follow_near_table_fraction must be in (0, 1]")
         if not math.isfinite(self.table_z):
             raise ValueError("table_z must be finite")
+        for name in ("table_x", "table_y"):
+            v = getattr(self, name)
+            if len(v) != 2 or not all(math.isfinite(x) for x in v) or not v[0] < v[1]:
+                raise ValueError(f"{name} must be [low, high] with low < high, got {v!r}")
+        if not math.isfinite(self.follow_table_clearance):
+            raise ValueError("follow_table_clearance must be finite (< 0 turns the guard off)")
         if not 0 <= self.grasp_min_opening < self.grasp_max_opening:
             raise ValueError("need 0 <= grasp_min_opening < grasp_max_opening")
         if self.insert_abort_n <= self.insert_force_n:
@@ -186,6 +203,13 @@ class ActionSettings:
         return SafetyLimits.for_arm(self.arm, speed_scale=self.speed_scale,
                                     max_step=self.max_step, deadman_timeout=self.deadman_s,
                                     nominal_dt=1.0 / self.command_rate_hz)
+
+    def table_guard(self) -> TableGuard | None:
+        """The table the follower keeps the gripper above, or None when turned off."""
+        if self.follow_table_clearance < 0:
+            return None
+        return TableGuard(tuple(self.table_x), tuple(self.table_y), self.table_z,
+                          self.follow_table_clearance)
 
     def insert_config(self) -> motions.InsertConfig:
         return motions.InsertConfig(step=self.insert_step, seat_force=self.insert_force_n,
@@ -235,6 +259,8 @@ class RobotIO(ABC):
         self.arm = settings.arm
         self.joint_names = arm_joint_names(settings.arm)
         self.limits = settings.safety_limits()
+        self.table = settings.table_guard()
+        self._arm_poses = functools.partial(ik.fk_all, settings.arm)
         self.safety = SafetyState()
         self.period = 1.0 / settings.command_rate_hz
         self._next_tick = -math.inf
@@ -315,10 +341,11 @@ class RobotIO(ABC):
         self._next_tick = self.now() + 0.75 * self.period
 
     def send(self, target: np.ndarray | None, target_stamp: float | None = None,
-             speed_fraction: float = 1.0) -> SafeCommand:
+             speed_fraction: float = 1.0, above_table: bool = False) -> SafeCommand:
         """Command ``target`` through the safety layer; ``target_stamp`` (s, robot clock) feeds
         the deadman (default: now, for targets the executor computes itself);
-        ``speed_fraction`` (<= 1) slows the rate limit further."""
+        ``speed_fraction`` (<= 1) slows the rate limit further; ``above_table`` (follow
+        mode: a teacher's targets) stops the gripper at the table's keep-out."""
         now = self.now()
         q = self.joints()
         stamp = None if target is None else (now if target_stamp is None else target_stamp)
@@ -327,6 +354,9 @@ class RobotIO(ABC):
         elif stamp is not None:
             self.safety = self.safety.with_target_stamp(stamp)
         cmd = make_safe_command(target, self.safety, now, self.limits, speed_fraction)
+        if above_table and self.table is not None:
+            q_from = self.safety.last_sent if self.safety.last_sent is not None else q
+            cmd = keep_above_table(cmd, q_from, q, self.table, self._arm_poses)
         self._emit(cmd, now)
         return cmd
 
@@ -336,6 +366,15 @@ class RobotIO(ABC):
         if q is not None:
             self.safety = self.safety.with_measured(q)
         cmd = make_safe_command(None, self.safety, self.now(), self.limits)
+        self._emit(cmd, self.now())
+        return cmd
+
+    def hold_here(self) -> SafeCommand:
+        """Hold where the arm is measured to be (after a collision: see ``make_hold_here``)."""
+        q = self.joints()
+        if q is not None:
+            self.safety = self.safety.with_measured(q)
+        cmd = make_hold_here(self.safety, self.now(), self.limits)
         self._emit(cmd, self.now())
         return cmd
 
@@ -544,7 +583,17 @@ class _Follower:
                         and not needs_catch_up(q[:4], last[:4], s.follow_engage_rad))):
                 self.caught_up = True
                 self.t_caught_up = r.now() - self.t_start
-        cmd = r.send(q, stamp, 1.0 if self.caught_up else s.follow_catch_up_fraction)
+        fraction = 1.0 if self.caught_up else s.follow_catch_up_fraction
+        last = r.last_command
+        if last is not None and last.table_margin < TABLE_NEAR_M:
+            fraction *= s.follow_near_table_fraction
+        cmd = r.send(q, stamp, fraction, above_table=True)
+        if (not self.caught_up and cmd.positions_sent is not None and meas is not None
+                and any(why.startswith("table:") for why in cmd.reasons)
+                and not needs_catch_up(cmd.positions_sent[:4], meas[:4], s.follow_engage_rad)):
+            # The table guard keeps the arm from the target: it is as near as it may come.
+            self.caught_up = True
+            self.t_caught_up = r.now() - self.t_start
         self.sent += 1
         self.sent_stamp = stamp
         if cmd.held:
@@ -640,6 +689,9 @@ class Actions:
         # A collision net under every action: a wrist force this large in any direction stops
         # it (the guarded press trips on its own, on the press axis, well before).
         if ep is not None and math.hypot(*ep.force) >= self.s.collision_force_n:
+            # Held where the arm is, not at the last command (which is inside what it hit);
+            # the hold that follows any failure then resends this position.
+            r.hold_here()
             raise ActionFailed("force limit", {"force_n": round(math.hypot(*ep.force), 3)})
         if self.robot.now() > self._deadline:
             raise ActionFailed("timeout", {"elapsed_s": round(self.robot.now() - self._deadline, 3)})

@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -148,6 +149,7 @@ class SafeCommand:
     clamped: np.ndarray  # (7,) bool: this joint differs from the requested target
     reasons: list[str]  # why anything was changed or held; empty when passed unchanged
     held: bool  # True: the target was not followed, the hold position was sent
+    table_margin: float = math.inf  # m above the table keep-out (keep_above_table; inf: not checked or far)
 
 
 _DEFAULT_LIMITS = SafetyLimits()
@@ -249,6 +251,21 @@ def _hold(state: SafetyState, limits: SafetyLimits, reasons: list[str], now: flo
                        np.ones(N_JOINTS, bool), reasons, True)
 
 
+def make_hold_here(state: SafetyState, now: float, limits: SafetyLimits | None = None) -> SafeCommand:
+    """Hold at the measured position (clamped), else as :func:`make_safe_command` holds.
+
+    After a collision the last command lies inside whatever the arm hit: resending it, as an
+    ordinary hold does, keeps the arm pressing on it with the servo's whole position error
+    (100-140 N on the table in simulation). Holding where the arm is leaves only its own
+    weight on the contact."""
+    lim = limits or _DEFAULT_LIMITS
+    q = _finite_or_none(state.measured)
+    if q is None:
+        return _hold(state, lim, ["hold here: no valid joint state, holding the last command"], now)
+    return SafeCommand(_frozen(_clip(q, lim.lower, lim.upper)), np.ones(N_JOINTS, bool),
+                       ["hold here: at the measured position"], True)
+
+
 def _names(mask: np.ndarray, names: tuple[str, ...]) -> str:
     return ", ".join(names[i] for i in np.flatnonzero(mask))
 
@@ -343,3 +360,122 @@ __all__ = [
     "SafeCommand", "SafetyLimits", "SafetyState", "clamp_to_limits", "deadman",
     "limit_step", "limit_velocity", "make_safe_command", "needs_catch_up", "refuse_non_finite",
 ]
+
+
+# --------------------------------------------------------------------------- workspace
+
+# Gripper points in the hand frame (m) that must stay above the table: the finger tips (the
+# tool point is 5.5 cm along the hand z axis, the pads reach 1.5 cm further), the palm's two
+# ends (it is 11 cm wide along the hand y axis, 4 cm down) and the hand frame's origin.
+GRIPPER_POINTS = np.array([[0.0, 0.0, 0.07], [0.0, 0.055, 0.04], [0.0, -0.055, 0.04],
+                           [0.0, 0.0, 0.0]])
+# Joint frames (indices into ik.fk_all's poses) whose origins must stay above it too: W0
+# (mid forearm) and W1 (the wrist).
+GUARDED_FRAMES = (4, 5)
+
+
+@dataclass(frozen=True)
+class TableGuard:
+    """A table top the arm stays above (base frame, m): the keep-out is the table's extent
+    grown by ``clearance`` on every side, from ``z + clearance`` down. The gripper points and
+    the wrist must stay out of it; beside it they may go lower. The clearance also takes up
+    the arm's overshoot: the guard checks commands, and an arm that reverses at full speed
+    runs several centimetres past its command before it stops."""
+
+    x_range: tuple[float, float] = (0.35, 1.45)
+    y_range: tuple[float, float] = (-0.6, 0.6)
+    z: float = -0.18
+    clearance: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("x_range", "y_range"):
+            lo, hi = getattr(self, name)
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise ValueError(f"{name} must be two finite numbers, low < high, got {(lo, hi)}")
+        if not (math.isfinite(self.z) and math.isfinite(self.clearance) and self.clearance >= 0):
+            raise ValueError("z must be finite and clearance finite and >= 0")
+
+
+def table_margin(poses: np.ndarray, guard: TableGuard) -> float:
+    """How far (m) the lowest guarded point over the table is above ``z + clearance``
+    (negative: inside the keep-out); +inf when no point is over the table. ``poses`` are
+    the arm's frames (8, 4, 4) in the base frame as ``ik.fk_all`` gives them, the hand last."""
+    hand = poses[-1]
+    pts = np.concatenate((GRIPPER_POINTS @ hand[:3, :3].T + hand[:3, 3],
+                          poses[GUARDED_FRAMES, :3, 3]))
+    c = guard.clearance
+    (x0, x1), (y0, y1) = guard.x_range, guard.y_range
+    over = ((pts[:, 0] >= x0 - c) & (pts[:, 0] <= x1 + c)
+            & (pts[:, 1] >= y0 - c) & (pts[:, 1] <= y1 + c))
+    if not over.any():
+        return math.inf
+    return float(pts[over, 2].min()) - guard.z - guard.clearance
+
+
+# A command whose guarded points are all this far (m) above the keep-out needs no further
+# check: the arm's path to it from anywhere near cannot dip that far (one FK per command).
+TABLE_NEAR_M = 0.15
+
+
+def keep_above_table(cmd: SafeCommand, q_from: np.ndarray | None, q_measured: np.ndarray | None,
+                     guard: TableGuard, arm_poses: Callable[[np.ndarray], np.ndarray],
+                     iterations: int = 6) -> SafeCommand:
+    """``cmd`` if the arm stays above the table, else as much of the step from ``q_from``
+    (the last command sent) towards it as keeps it there.
+
+    "Stays above" is checked at the command and halfway between the measured arm and the
+    command: the servo takes the arm from where it is, which lags the commands by up to 10
+    degrees at full speed, so a command path that slides along the keep-out's edge would
+    otherwise let the arm cut the corner into the table. What is sent: the furthest point of
+    the straight step (bisection), then, joint by joint from the largest remaining move, each
+    joint's rest of the step that keeps the arm out, so it slides along the keep-out (a hand
+    over the table still moves sideways and up) instead of stopping dead. A step that starts
+    inside the keep-out (an arm that was already low) may not go deeper, so it can always
+    climb out. ``arm_poses(q)`` is the forward kinematics (``ik.fk_all``). Held commands and
+    a missing ``q_from`` pass as they are."""
+    q_to = cmd.positions_sent
+    if q_to is None or cmd.held or q_from is None:
+        return cmd
+
+    def margin(q: np.ndarray) -> float:
+        return table_margin(arm_poses(q), guard)
+
+    end = margin(q_to)
+    if end >= TABLE_NEAR_M:
+        return cmd
+    cmd = replace(cmd, table_margin=end)
+    meas = None if q_measured is None or not finite_array(q_measured) else q_measured
+    # The command may not go below where the last one was (nor below 0); the arm's path to
+    # it may not go below that either, nor below where the arm already is. Not the other way
+    # round: an arm that dipped in while lagging must not let the commands follow it in.
+    floor = min(margin(q_from), 0.0)
+    floor_path = floor if meas is None else min(floor, margin(meas))
+
+    def allowed(q: np.ndarray) -> bool:
+        return margin(q) >= floor and (meas is None or margin(0.5 * (meas + q)) >= floor_path)
+
+    if allowed(q_to):
+        return cmd
+    step = q_to - q_from
+    lo, hi = 0.0, 1.0
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        if allowed(q_from + mid * step):
+            lo = mid
+        else:
+            hi = mid
+    q = q_from + lo * step
+    rest = (1.0 - lo) * step
+    for j in np.argsort(-np.abs(rest)):
+        if abs(rest[j]) < 1e-6:
+            break
+        trial = q.copy()
+        trial[j] += rest[j]
+        if allowed(trial):
+            q = trial
+    sent = _frozen(q)
+    changed = cmd.clamped | (np.abs(sent - q_to) > 1e-12)
+    reason = (f"table: the arm would come within {1e3 * guard.clearance:.0f} mm of the table "
+              f"({1e3 * max(-end, 0.0):.0f} mm inside the keep-out at the command); sent the "
+              f"part of the step that stays out")
+    return SafeCommand(sent, changed, [*cmd.reasons, reason], False, margin(sent))

@@ -29,6 +29,7 @@ from services.executor.actions import (
     RobotFault,
     RobotIO,
 )
+from services.executor.safety import table_margin
 
 STATE_DT = 0.01  # the fake publishes joint states at 100 Hz of its own clock
 SEATED_DZ = 0.025
@@ -583,13 +584,41 @@ async def test_follow_never_sends_a_nan_target() -> None:
 
 
 class BlockedWorld(FakeWorld):
-    """The fake arm with S1 stopped at ``wall`` (the hand on the table)."""
+    """The fake arm with S1 stopped at ``wall`` (the hand on the table); the wrist feels
+    ``contact_stiffness`` N per rad that the command lies beyond it (the servo's push)."""
 
     wall = math.inf
+    contact_stiffness = 0.0
 
     async def wait_state(self) -> None:
         await super().wait_state()
         self.qm[1] = min(self.qm[1], self.wall)
+        if self.cmd is not None:
+            self.force += self.contact_stiffness * max(0.0, self.cmd[1] - self.wall)
+
+
+async def test_a_collision_holds_the_arm_where_it_is_not_at_the_command_inside_the_obstacle(
+        ) -> None:
+    """Following into the table: the collision net stops the goal, and the hold is the
+    measured position, so the arm stops pushing (an ordinary hold would resend the last
+    command, which lies inside the table, and keep pressing with the servo's error)."""
+    s = settings()
+    world = BlockedWorld(s)
+    world.contact_stiffness = 400.0  # 40 N (the net) once the command is 0.1 rad in
+    teacher = Teacher(world)
+    teacher.q0 = teacher.q0 + np.array([0.0, 0.3, 0, 0, 0, 0, 0])
+    world.wall = teacher.q0[1] - 0.25
+    res = await Actions(world, s).run(goal("follow"), teacher)
+    assert res.cause == "force limit" and res.detail["force_n"] >= s.collision_force_n
+    assert world.sent[-1][1][1] == pytest.approx(world.wall)
+    await world.wait_state()
+    assert world.force < 1.0, f"still pressing with {world.force:.1f} N after the stop"
+    # Up to the stop every command kept the limits; the hold itself steps the command back
+    # onto the arm, which does not move it.
+    stop = next(i for i, (_, q) in enumerate(world.sent) if q[1] == world.wall)
+    assert stop > 10 and all(q[1] == world.wall for _, q in world.sent[stop:])
+    world.sent = world.sent[:stop]
+    assert_every_command_safe(world, s)
 
 
 async def test_follow_catches_up_by_its_commands_when_contact_holds_the_arm_off() -> None:
@@ -614,6 +643,45 @@ async def test_follow_catches_up_by_its_commands_when_contact_holds_the_arm_off(
     after = t_sent[1:] > caught_up + 0.05
     limit = MAX_SPEED * s.speed_scale
     assert (speed[after] / limit).max() > s.follow_catch_up_fraction * 1.05
+    assert_every_command_safe(world, s)
+
+
+async def test_follow_stops_the_gripper_at_the_table_and_moves_on_when_the_target_rises(
+        ) -> None:
+    """A teacher whose pose maps to a hand inside the table (a gesture made with no table in
+    front): the commands stop the gripper at the keep-out above the table top, and follow
+    again when the target comes back up."""
+    s = settings(follow_table_clearance=0.02)
+    world = FakeWorld(s)
+    guard = s.table_guard()
+    q_high = ik.solve_down("right", np.array([0.65, -0.4, s.table_z + 0.15]), math.pi).q
+    q_low = ik.solve_down("right", np.array([0.65, -0.4, s.table_z - 0.05]), math.pi, q_high).q
+    world.qm = q_high.copy()
+    last: list[tuple[np.ndarray, float]] = []
+
+    def mapped() -> tuple[np.ndarray, float] | None:
+        t = world.now()
+        if t > 4.5:
+            return last[-1] if last else None  # then stale: the deadman ends the goal
+        q = q_low if 1.0 <= t < 3.0 else q_high
+        last.append((q, t))
+        return q, t
+
+    res = await Actions(world, s).run(goal("follow"), mapped)
+    assert res.cause == "deadman: teach targets stale"
+    margins = np.array([table_margin(ik.fk_all("right", q), guard) for _, q in world.sent])
+    t_sent = np.array([t for t, _ in world.sent])
+    assert margins.min() >= -1e-9, f"the gripper went {-1e3 * margins.min():.1f} mm into the keep-out"
+    low = (t_sent > 2.0) & (t_sent < 3.0)
+    assert margins[low].max() < 0.005, "the arm did not go down to the table while asked to"
+    np.testing.assert_allclose(world.sent[-1][1], q_high, atol=1e-9)  # back up afterwards
+    # Within 15 cm of the keep-out the arm goes at follow_near_table_fraction of the limit.
+    q_sent = np.stack([q for _, q in world.sent])
+    speed = np.abs(np.diff(q_sent, axis=0)) / np.maximum(np.diff(t_sent), 1e-9)[:, None]
+    near = margins[:-1] < 0.15
+    assert near.sum() > 20
+    limit = MAX_SPEED * s.speed_scale * s.follow_near_table_fraction
+    assert (speed[near] <= limit * (1 + 1e-6)).all()
     assert_every_command_safe(world, s)
 
 

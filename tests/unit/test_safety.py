@@ -11,16 +11,22 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from protocol.baxter import LOWER, MAX_SPEED, UPPER
+from services.executor import ik
 from services.executor.safety import (
+    SafeCommand,
     SafetyLimits,
     SafetyState,
+    TableGuard,
     clamp_to_limits,
     deadman,
+    keep_above_table,
     limit_step,
     limit_velocity,
+    make_hold_here,
     make_safe_command,
     needs_catch_up,
     refuse_non_finite,
+    table_margin,
 )
 
 MID = (LOWER + UPPER) / 2
@@ -335,3 +341,110 @@ def test_guards_never_produce_nan_from_finite_references(q) -> None:
         # NaN in, NaN out for that joint (refuse_non_finite stops it before): finite stays.
         assert np.isfinite(out[finite]).all()
     assert (refuse_non_finite(q) is None) == bool(finite.all())
+
+
+def test_hold_here_holds_the_measured_position_not_the_last_command() -> None:
+    """After a collision the last command is inside what the arm hit: hold where it is."""
+    lim = SafetyLimits()
+    sent = np.zeros(7)
+    measured = np.full(7, 0.05)
+    measured[1] = 5.0  # past S1's limit: clamped, as any hold is
+    state = SafetyState(sent, 1.0, measured, 1.0)
+    cmd = make_hold_here(state, 1.01, lim)
+    assert cmd.held and cmd.reasons == ["hold here: at the measured position"]
+    expected = measured.copy()
+    expected[1] = lim.upper[1]
+    np.testing.assert_array_equal(cmd.positions_sent, expected)
+    # Without a valid measurement it holds the last command, as an ordinary hold does.
+    bad = SafetyState(sent, 1.0, np.full(7, np.nan), 1.0)
+    cmd = make_hold_here(bad, 1.01, lim)
+    assert cmd.held and "no valid joint state" in cmd.reasons[0]
+    np.testing.assert_array_equal(cmd.positions_sent, sent)
+
+
+# --------------------------------------------------------------------------- table guard
+
+GUARD = TableGuard(x_range=(0.35, 1.45), y_range=(-0.6, 0.6), z=-0.18, clearance=0.02)
+# (2 cm rather than the default 5: the poses below are picked for it)
+
+
+def _hand(q: np.ndarray) -> np.ndarray:
+    return ik.fk_all("right", q)
+
+
+def _down(x: float, y: float, z: float, seed: np.ndarray | None = None) -> np.ndarray:
+    res = ik.solve_down("right", np.array([x, y, z]), math.pi, seed)
+    assert res.ok, res
+    return res.q
+
+
+def _step(q_to: np.ndarray) -> SafeCommand:
+    return SafeCommand(q_to.copy(), np.zeros(7, bool), [], False)
+
+
+def test_a_step_into_the_table_stops_at_its_keep_out() -> None:
+    """Hand frame from 12 cm above the table top to 5 cm below it, gripper down: the finger
+    tips (7 cm below the hand frame) must stay ``clearance`` above the top."""
+    q_from = _down(0.65, -0.4, GUARD.z + 0.12)
+    q_to = _down(0.65, -0.4, GUARD.z - 0.05, q_from)
+    assert table_margin(_hand(q_from), GUARD) > 0 > table_margin(_hand(q_to), GUARD)
+    out = keep_above_table(_step(q_to), q_from, None, GUARD, _hand)
+    assert table_margin(_hand(out.positions_sent), GUARD) >= 0.0
+    assert not out.held and out.clamped.any() and "table:" in out.reasons[-1]
+    # It got as far as the keep-out allows: most of the way down (the finger tips reach it
+    # after 18 % of the straight step), not stopped where it was.
+    assert np.linalg.norm(out.positions_sent - q_to) < 0.9 * np.linalg.norm(q_from - q_to)
+    # Each joint moved part of the way, none past its target.
+    frac = (out.positions_sent - q_from) / np.where(q_to == q_from, 1.0, q_to - q_from)
+    assert np.all((frac >= -1e-9) & (frac <= 1 + 1e-9))
+
+
+def test_a_hand_held_at_the_table_still_slides_along_it() -> None:
+    """Down and sideways at once, from the keep-out's edge: the downward part is refused, the
+    sideways part goes through (joint by joint), so the hand moves along the table."""
+    q_from = _down(0.65, -0.4, GUARD.z + 0.09)  # finger tips 2 cm above the top: on the edge
+    q_to = _down(0.65, -0.25, GUARD.z + 0.02, q_from)  # 15 cm sideways and 7 cm down
+    out = keep_above_table(_step(q_to), q_from, None, GUARD, _hand)
+    assert table_margin(_hand(out.positions_sent), GUARD) >= table_margin(_hand(q_from), GUARD) - 1e-9
+    moved = _hand(out.positions_sent)[-1, :3, 3] - _hand(q_from)[-1, :3, 3]
+    assert moved[1] > 0.03, f"the hand did not slide: moved {moved.round(3)}"
+
+
+def _passed(out: SafeCommand, cmd: SafeCommand) -> None:
+    """``out`` sends what ``cmd`` would, with no table reason added."""
+    np.testing.assert_array_equal(out.positions_sent, cmd.positions_sent)
+    assert out.reasons == cmd.reasons and not out.clamped.any()
+
+
+def test_the_guard_lets_through_what_stays_above_or_beside_the_table_or_climbs_out() -> None:
+    q_high = _down(0.65, -0.4, GUARD.z + 0.12)
+    q_higher = _down(0.65, -0.4, GUARD.z + 0.2, q_high)
+    cmd = _step(q_higher)
+    _passed(keep_above_table(cmd, q_high, None, GUARD, _hand), cmd)
+    # Beside the table (in front of its near edge) a low hand is no concern of the guard.
+    q_side = _down(0.25, -0.6, GUARD.z + 0.05)
+    q_side_low = _down(0.25, -0.6, GUARD.z - 0.1, q_side)
+    assert table_margin(_hand(q_side_low), GUARD) == math.inf
+    cmd = _step(q_side_low)
+    _passed(keep_above_table(cmd, q_side, None, GUARD, _hand), cmd)
+    # An arm already inside the keep-out may climb out, but not go deeper.
+    q_in = _down(0.65, -0.4, GUARD.z + 0.07)  # finger tips at the table top: 2 cm inside
+    q_in_higher = _down(0.65, -0.4, GUARD.z + 0.08, q_in)
+    cmd = _step(q_in_higher)
+    out = keep_above_table(cmd, q_in, None, GUARD, _hand)
+    _passed(out, cmd)
+    assert out.table_margin == pytest.approx(table_margin(_hand(q_in_higher), GUARD))
+    q_in_deeper = _down(0.65, -0.4, GUARD.z + 0.03, q_in)
+    out = keep_above_table(_step(q_in_deeper), q_in, None, GUARD, _hand)
+    assert table_margin(_hand(out.positions_sent), GUARD) >= table_margin(_hand(q_in), GUARD)
+    # Held commands and a missing start pass as they are.
+    held = SafeCommand(q_in_deeper, np.ones(7, bool), ["hold"], True)
+    assert keep_above_table(held, q_in, None, GUARD, _hand) is held
+    assert keep_above_table(_step(q_in_deeper), None, None, GUARD, _hand).positions_sent is not None
+
+
+def test_a_table_guard_refuses_a_meaningless_table() -> None:
+    with pytest.raises(ValueError, match="x_range"):
+        TableGuard(x_range=(1.0, 0.5))
+    with pytest.raises(ValueError, match="clearance"):
+        TableGuard(clearance=-0.01)
