@@ -364,11 +364,14 @@ __all__ = [
 
 # --------------------------------------------------------------------------- workspace
 
-# Gripper points in the hand frame (m) that must stay above the table: the finger tips (the
-# tool point is 5.5 cm along the hand z axis, the pads reach 1.5 cm further), the palm's two
-# ends (it is 11 cm wide along the hand y axis, 4 cm down) and the hand frame's origin.
-GRIPPER_POINTS = np.array([[0.0, 0.0, 0.07], [0.0, 0.055, 0.04], [0.0, -0.055, 0.04],
-                           [0.0, 0.0, 0.0]])
+# Gripper points in the hand frame (m) that must stay above the table (baxter.xml's gripper):
+# the corners of the finger pads' tips (6.6 cm along the hand z axis, up to 5.2 cm to each side
+# with the gripper open), the palm's lower corners (5 x 11 cm, 4 cm down), the point between
+# the pads and the hand frame's origin.
+GRIPPER_POINTS = np.array(
+    [[x, y, 0.068] for x in (-0.01, 0.01) for y in (-0.054, 0.054)]
+    + [[x, y, 0.04] for x in (-0.025, 0.025) for y in (-0.055, 0.055)]
+    + [[0.0, 0.0, 0.07], [0.0, 0.0, 0.0]])
 # Joint frames (indices into ik.fk_all's poses) whose origins must stay above it too: W0
 # (mid forearm) and W1 (the wrist).
 GUARDED_FRAMES = (4, 5)
