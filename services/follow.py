@@ -274,7 +274,7 @@ async def run_session(opt: FollowOptions, bus: BusConfig,
                       printer: Any = print) -> tuple[int, dict[str, Node], float | None]:
     """Play the recording once with the robot following; (exit code, nodes, the monotonic
     time the recording started playing, after the lead-in)."""
-    from services.teach import _wait_running
+    from services.teach import wait_running
 
     nodes = build_nodes(opt, bus)
     tasks: dict[str, asyncio.Task[Any]] = {}
@@ -283,7 +283,7 @@ async def run_session(opt: FollowOptions, bus: BusConfig,
     try:
         for name in ("sim_bridge", "smoother", "mapper", "executor", "operator"):
             tasks[name] = asyncio.create_task(nodes[name].run(install_signals=False))
-            await _wait_running(nodes[name], tasks[name])
+            await wait_running(nodes[name], tasks[name])
         printer(f"lfd follow: nodes up; holding the first frame until the arm is on it "
                 f"(at most {opt.lead_in_s:g} s), then playing {opt.file}")
         tasks["replay"] = asyncio.create_task(replay.run(install_signals=False))

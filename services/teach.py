@@ -248,7 +248,7 @@ async def run_session(opt: TeachOptions, bus: BusConfig,
         for name in ["sim_bridge", "smoother", "mapper", "executor", "perception", "sequencer",
                      "operator"]:
             tasks[name] = asyncio.create_task(nodes[name].run(install_signals=False))
-            await _wait_running(nodes[name], tasks[name])
+            await wait_running(nodes[name], tasks[name])
         # The teacher starts once the sequencer is teaching and perception sees the block
         # (teach/armed): a grasp made before detections flow would be segmented late.
         armed = asyncio.create_task(operator.armed.wait())
@@ -256,7 +256,7 @@ async def run_session(opt: TeachOptions, bus: BusConfig,
         armed.cancel()
         if operator.armed.is_set():
             tasks["teacher"] = asyncio.create_task(nodes["teacher"].run(install_signals=False))
-            await _wait_running(nodes["teacher"], tasks["teacher"])
+            await wait_running(nodes["teacher"], tasks["teacher"])
         done, _ = await asyncio.wait(set(tasks.values()), return_when=asyncio.FIRST_COMPLETED)
         code = tasks["operator"].result() if tasks["operator"] in done else 1
         for name, task in tasks.items():
@@ -275,7 +275,7 @@ async def run_session(opt: TeachOptions, bus: BusConfig,
     return code, nodes
 
 
-async def _wait_running(node: Node, task: asyncio.Task[Any], timeout: float = 60.0) -> None:
+async def wait_running(node: Node, task: asyncio.Task[Any], timeout: float = 60.0) -> None:
     t_end = time.monotonic() + timeout
     while node._state != "running":
         if task.done():
