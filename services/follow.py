@@ -376,6 +376,18 @@ def cmd_follow(args: argparse.Namespace) -> int:
     if not Path(args.file).is_file():
         print(f"lfd follow: {args.file}: no such file", file=sys.stderr)
         return 2
+    # Read once before anything starts, so a file that cannot be played fails at once.
+    from sim_bridge.kinect_csv import read_kinect_csv
+    from sim_bridge.skeleton_replay import puppet_positions
+
+    try:
+        rec = read_kinect_csv(args.file)
+        if rec.n_frames == 0:
+            raise ValueError(f"{args.file}: no valid frames ({len(rec.skipped)} lines skipped)")
+        puppet_positions(rec, [0.0, 0.0, 0.0])
+    except (OSError, ValueError) as err:
+        print(f"lfd follow: {err}", file=sys.stderr)
+        return 2
     if not 0.0 <= args.lead_in <= 60.0:
         print(f"lfd follow: --lead-in must be in [0, 60] s, got {args.lead_in}", file=sys.stderr)
         return 2

@@ -75,3 +75,13 @@ def test_lfd_follow_refuses_a_missing_recording(tmp_path) -> None:
     assert r.returncode == 2
     assert "nope.csv: no such file" in r.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_lfd_follow_refuses_a_file_with_no_frames_before_starting(tmp_path) -> None:
+    bad = tmp_path / "bad.csv"
+    bad.write_text("hello,world\n1,2,3\n")
+    r = subprocess.run([sys.executable, "-m", "services.cli", "follow", str(bad),
+                        "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert "bad.csv: no valid frames" in r.stderr and "nodes up" not in r.stdout
+    assert not (tmp_path / "out").exists()
