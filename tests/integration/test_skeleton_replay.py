@@ -126,6 +126,11 @@ async def test_replay_holds_the_first_frame_until_released_and_poses_the_puppet(
         assert replay.play_started is not None and replay.play_started - t_release < 0.1
         n_held = replay.frames_held
         frames = await probe.take(n_held + rec.n_frames)
+        # Each pose goes out right after its frame: let the last ones arrive.
+        for _ in range(100):
+            if len(puppets.poses) >= replay.frames_sent:
+                break
+            await asyncio.sleep(0.02)
     seqs = np.array(sorted(frames))
     held = seqs[seqs <= n_held]
     assert held.size >= 20  # 0.5 s of hold at 60 Hz, the probe's losses aside
@@ -139,5 +144,7 @@ async def test_replay_holds_the_first_frame_until_released_and_poses_the_puppet(
     stamps = np.array([frames[s].header.stamp_ns for s in seqs])
     assert np.all(np.diff(stamps) > 0), "stamps run on through the hold"
     assert np.diff(stamps).max() < 0.5e9, "no jump in stream time at the release"
+    # sim/puppet is a sensor key (dropped rather than queued under congestion): allow the
+    # few losses a loaded machine makes, as the frames' probe does.
     n_poses = len(puppets.poses)
-    assert n_poses >= replay.frames_sent - 5, f"{n_poses} puppet poses for {replay.frames_sent} frames"
+    assert n_poses >= 0.95 * replay.frames_sent, f"{n_poses} puppet poses for {replay.frames_sent} frames"
