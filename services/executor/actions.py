@@ -533,6 +533,16 @@ class _Follower:
                     await asyncio.shield(self._ended)
         raise self.failure
 
+    def _near(self, q: np.ndarray | None, other: np.ndarray | None) -> bool:
+        """S0-E1 of ``q`` and ``other`` within ``follow_engage_rad`` (False if either is
+        missing)."""
+        return (q is not None and other is not None
+                and not needs_catch_up(q[:4], other[:4], self.actions.s.follow_engage_rad))
+
+    def _mark_caught_up(self) -> None:
+        self.caught_up = True
+        self.t_caught_up = self.actions.robot.now() - self.t_start
+
     def step(self) -> None:
         """Every joint state (100 Hz), not every command tick: a fresh target goes out on the
         first state after it arrives (the teacher sees the robot 0-10 ms sooner); without
@@ -576,24 +586,19 @@ class _Follower:
         # when the arm is near the target, or when this goal's own commands are: an arm held
         # off its target by contact (a teacher's pose that reaches into the table) would
         # otherwise stay at the catch-up speed for the whole demonstration.
-        if not self.caught_up:
-            last = r.last_command.positions_sent if self.sent and r.last_command else None
-            if (not needs_catch_up(q[:4], None if meas is None else meas[:4], s.follow_engage_rad)
-                    or (last is not None
-                        and not needs_catch_up(q[:4], last[:4], s.follow_engage_rad))):
-                self.caught_up = True
-                self.t_caught_up = r.now() - self.t_start
+        prev = r.last_command
+        if not self.caught_up and (
+                self._near(q, meas)
+                or (self.sent and prev is not None and self._near(q, prev.positions_sent))):
+            self._mark_caught_up()
         fraction = 1.0 if self.caught_up else s.follow_catch_up_fraction
-        last = r.last_command
-        if last is not None and last.table_margin < TABLE_NEAR_M:
+        if prev is not None and prev.table_margin < TABLE_NEAR_M:
             fraction *= s.follow_near_table_fraction
         cmd = r.send(q, stamp, fraction, above_table=True)
-        if (not self.caught_up and cmd.positions_sent is not None and meas is not None
-                and any(why.startswith("table:") for why in cmd.reasons)
-                and not needs_catch_up(cmd.positions_sent[:4], meas[:4], s.follow_engage_rad)):
+        if (not self.caught_up and any(why.startswith("table:") for why in cmd.reasons)
+                and self._near(cmd.positions_sent, meas)):
             # The table guard keeps the arm from the target: it is as near as it may come.
-            self.caught_up = True
-            self.t_caught_up = r.now() - self.t_start
+            self._mark_caught_up()
         self.sent += 1
         self.sent_stamp = stamp
         if cmd.held:
