@@ -357,8 +357,10 @@ def make_safe_command(target: np.ndarray | None, state: SafetyState, now: float,
 
 
 __all__ = [
-    "SafeCommand", "SafetyLimits", "SafetyState", "clamp_to_limits", "deadman",
-    "limit_step", "limit_velocity", "make_safe_command", "needs_catch_up", "refuse_non_finite",
+    "TABLE_NEAR_M", "SafeCommand", "SafetyLimits", "SafetyState", "TableGuard",
+    "clamp_to_limits", "deadman", "keep_above_table", "limit_step", "limit_velocity",
+    "make_hold_here", "make_safe_command", "needs_catch_up", "refuse_non_finite",
+    "table_margin",
 ]
 
 
@@ -454,10 +456,13 @@ def keep_above_table(cmd: SafeCommand, q_from: np.ndarray | None, q_measured: np
     floor = min(margin(q_from), 0.0)
     floor_path = floor if meas is None else min(floor, margin(meas))
 
-    def allowed(q: np.ndarray) -> bool:
-        return margin(q) >= floor and (meas is None or margin(0.5 * (meas + q)) >= floor_path)
+    def path_ok(q: np.ndarray) -> bool:
+        return meas is None or margin(0.5 * (meas + q)) >= floor_path
 
-    if allowed(q_to):
+    def allowed(q: np.ndarray) -> bool:
+        return margin(q) >= floor and path_ok(q)
+
+    if end >= floor and path_ok(q_to):  # end is margin(q_to), already known
         return cmd
     step = q_to - q_from
     lo, hi = 0.0, 1.0
