@@ -131,9 +131,6 @@ GRASPING_PHASES = ("grasp", "carry", "hold")
 # The hand stays put on the block here (on the table, on the target): no corrections.
 FROZEN_PHASES = ("grasp", "hold", "release")
 
-# Puppet point names (Simulator.pose_puppet keys) and the Kinect joints they come from.
-PUPPET_POINTS = PUPPET_JOINTS
-
 _ARM_JOINTS = {
     side: tuple(J[f"{n}{side.capitalize()}"] for n in ("Shoulder", "Elbow", "Wrist", "Hand",
                                                         "HandTip", "Thumb"))
@@ -589,7 +586,7 @@ class TeacherFrame:
 
     def puppet_points(self) -> dict[str, np.ndarray]:
         """Base-frame points for Simulator.pose_puppet / PuppetState."""
-        return {k: self.true_base[J[v]] for k, v in PUPPET_POINTS.items()}
+        return {k: self.true_base[J[v]] for k, v in PUPPET_JOINTS.items()}
 
 
 # --------------------------------------------------------------------------- the teacher

@@ -24,13 +24,13 @@ import numpy as np
 
 from protocol.arrays import NDArray
 from protocol.baxter import ARMS
+from protocol.kinect import PUPPET_JOINTS
 from protocol.messages import Clock, EndpointState, Header, PuppetState, SkeletonFrame
 from services.mapper.skeleton_map import DEFAULT_W1, MapperConfig
 from services.runtime import Node, NodeConfig
 from sim_bridge.teacher import (
     HEAD_CAMERA_ORIENTATION,
     HEAD_CAMERA_POSITION,
-    PUPPET_POINTS,
     Task,
     Teacher,
     TeacherConfig,
@@ -212,8 +212,8 @@ class TeacherNode(Node):
         points = frame.puppet_points()
         block = frame.block_base
         self.puppet_out.put(PuppetState(
-            header=Header(stamp_ns=stamp, frame_id="base"), names=list(PUPPET_POINTS),
-            points=NDArray.of(np.stack([points[k] for k in PUPPET_POINTS])),
+            header=Header(stamp_ns=stamp, frame_id="base"), names=list(PUPPET_JOINTS),
+            points=NDArray.of(np.stack([points[k] for k in PUPPET_JOINTS])),
             grasping=frame.grasping,
             block_position=[float(v) for v in block] if np.all(np.isfinite(block)) else None))
         self.last_frame = frame

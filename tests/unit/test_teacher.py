@@ -11,13 +11,19 @@ import numpy as np
 import pytest
 from scipy.signal import savgol_filter
 
-from protocol.kinect import INFERRED, JOINT_INDEX, KINECT_JOINTS, NOT_TRACKED, TRACKED
+from protocol.kinect import (
+    INFERRED,
+    JOINT_INDEX,
+    KINECT_JOINTS,
+    NOT_TRACKED,
+    PUPPET_JOINTS,
+    TRACKED,
+)
 from services.executor.ik import fk_hand
 from services.mapper.skeleton_map import MapperConfig, map_frame
 from services.smoother.holt import HoltFilter
 from sim_bridge.teacher import (
     HEAD_CAMERA_POSITION,
-    PUPPET_POINTS,
     TEACHER_TARGET,
     FeedbackLog,
     Task,
@@ -187,7 +193,7 @@ def test_block_sits_then_moves_with_the_hand_and_ends_on_the_target(exact) -> No
 def test_puppet_points_are_the_simulators_names(exact) -> None:
     _, frames = exact
     pts = frames[100].puppet_points()
-    assert set(pts) == set(PUPPET_POINTS)
+    assert set(pts) == set(PUPPET_JOINTS)
     assert {"head", "hand_right", "spine_base"} <= set(pts)
 
 
