@@ -7,6 +7,7 @@ reference the MuJoCo model, the IK and the teacher are all checked against.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +21,18 @@ def arm_joint_names(arm: str) -> tuple[str, ...]:
     if arm not in ARMS:
         raise ValueError(f"unknown arm {arm!r}; expected one of {ARMS}")
     return tuple(f"{arm}_{s}" for s in JOINT_SUFFIXES)
+
+
+def joint_columns(names: Sequence[str], wanted: Sequence[str]) -> np.ndarray | None:
+    """Where each of ``wanted`` sits in ``names`` (a message's joint names; the first, if a
+    name repeats), as an index array; None when one of them is missing."""
+    where: dict[str, int] = {}
+    for i, n in enumerate(names):
+        where.setdefault(n, i)
+    try:
+        return np.array([where[n] for n in wanted], dtype=np.intp)
+    except KeyError:
+        return None
 
 
 # Position limits (rad), per joint suffix.

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from protocol.baxter import arm_joint_names
+from protocol.baxter import arm_joint_names, joint_columns
 from protocol.messages import ExecutorGoal, ExecutorResult, JointCommand, JointState, MappedJoints
 from services.runtime import DEFAULT_PORT, BusConfig, Node, NodeConfig, run_node
 
@@ -191,9 +191,7 @@ class FollowOperator(Node):
     def _arm_vector(self, names: tuple[str, ...], values: np.ndarray) -> np.ndarray | None:
         """This arm's 7 joints in order, or None when a name is missing."""
         if names != self._index[0]:
-            pos = {n: i for i, n in enumerate(names)}
-            idx = np.array([pos[n] for n in self.names]) if all(n in pos for n in self.names) else None
-            self._index = (names, idx)
+            self._index = (names, joint_columns(names, self.names))
         idx = self._index[1]
         return None if idx is None else np.asarray(values, dtype=np.float64)[idx]
 

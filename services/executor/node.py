@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from protocol.arrays import NDArray
+from protocol.baxter import joint_columns
 from protocol.messages import (
     EndpointState,
     ExecutorGoal,
@@ -84,11 +85,7 @@ class BusRobot(RobotIO):
     def on_joint_state(self, msg: JointState) -> bool:
         """Take the arm's seven joints; False if the message does not carry them."""
         if msg.names != self._index[0]:
-            try:
-                idx = np.array([msg.names.index(n) for n in self.joint_names])
-            except ValueError:
-                idx = None
-            self._index = (list(msg.names), idx)
+            self._index = (list(msg.names), joint_columns(msg.names, self.joint_names))
         idx = self._index[1]
         if idx is None:
             return False

@@ -29,7 +29,7 @@ import zenoh
 
 from protocol import codec
 from protocol.arrays import NDArray
-from protocol.baxter import ARMS, JOINT_SUFFIXES
+from protocol.baxter import ARMS, JOINT_SUFFIXES, joint_columns
 from protocol.messages import (
     Demonstration,
     Fault,
@@ -204,10 +204,9 @@ class LearnerNode(Node):
         """Positions of the modelled joints in a frame's names (cached per name list)."""
         names_t = tuple(names)
         if names_t not in self._columns:
-            missing = [j for j in self.joints if j not in names_t]
-            self._columns[names_t] = (None if missing else
-                                      np.array([names_t.index(j) for j in self.joints]))
-            if missing:
+            cols = self._columns[names_t] = joint_columns(names_t, self.joints)
+            if cols is None:
+                missing = [j for j in self.joints if j not in names_t]
                 self.counters.last_error = f"{key}: frames lack modelled joints {missing}"
                 self.log.warning("%s: frames lack modelled joints %s; ignored", key, missing)
         return self._columns[names_t]
