@@ -251,16 +251,15 @@ def build_nodes(opt: FollowOptions, bus: BusConfig) -> dict[str, Node]:
     from services.teach import make_config, node_class
     from sim_bridge.skeleton_replay import SkeletonReplayConfig, SkeletonReplayNode
 
-    sim = node_class("sim_bridge")
+    cls = {name: node_class(name) for name in ("sim_bridge", "smoother", "mapper", "executor")}
     video = str(Path(opt.out) / "follow.mp4") if opt.video else ""
     nodes: dict[str, Node] = {
-        "sim_bridge": sim(make_config(
-            sim, scene="teach", seed=opt.seed, head_rate_hz=0.0, wrist_rate_hz=0.0,
+        "sim_bridge": cls["sim_bridge"](make_config(
+            cls["sim_bridge"], scene="teach", seed=opt.seed, head_rate_hz=0.0, wrist_rate_hz=0.0,
             publish_truth=False, rtf_log_period_s=0.0, video_path=video), bus),
-        "smoother": node_class("smoother")(make_config(node_class("smoother")), bus),
-        "mapper": node_class("mapper")(make_config(node_class("mapper"), arms=[opt.arm],
-                                                   mirror=opt.mirror), bus),
-        "executor": node_class("executor")(make_config(node_class("executor"), arm=opt.arm), bus),
+        "smoother": cls["smoother"](make_config(cls["smoother"]), bus),
+        "mapper": cls["mapper"](make_config(cls["mapper"], arms=[opt.arm], mirror=opt.mirror), bus),
+        "executor": cls["executor"](make_config(cls["executor"], arm=opt.arm), bus),
         "operator": FollowOperator(opt.arm, bus),
         "replay": SkeletonReplayNode(SkeletonReplayConfig(
             file=opt.file, hold_first_s=opt.lead_in_s, puppet=True), bus),
