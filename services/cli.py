@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import logging
+import math
 import sys
 import time
 from pathlib import Path
@@ -249,6 +251,61 @@ def cmd_echo(args: argparse.Namespace) -> int:
     return 0 if (not args.count or count >= args.count) else 1
 
 
+def cmd_stats(args: argparse.Namespace) -> int:
+    import queue
+
+    from services.bus_stats import BusStats, format_table
+
+    try:
+        stats = BusStats(args.window)
+    except ValueError as err:
+        print(f"lfd stats: --window: {err}", file=sys.stderr)
+        return 2
+    if not args.every > 0:
+        print(f"lfd stats: --every must be a positive number of seconds, got {args.every}",
+              file=sys.stderr)
+        return 2
+    bus, keys, session = _open(args)
+    expr = _full_key(keys, args.key)
+    # Zenoh's thread only stamps and queues; decoding happens here, so a slow decode delays
+    # a report, not the arrival times it is computed from.
+    q: queue.Queue[tuple[float, int, str, bytes]] = queue.Queue()
+    sub = session.declare_subscriber(expr, lambda s: q.put(
+        (time.monotonic(), time.time_ns(), str(s.key_expr), s.payload.to_bytes())))
+
+    def report(final: bool = False) -> None:
+        summaries = stats.summaries(time.monotonic())
+        if args.json:
+            for key, s in summaries.items():
+                print(json.dumps({"key": key, "final": final, **s}), flush=True)
+        else:
+            print(format_table(summaries, keys.prefix) if summaries else "no messages yet",
+                  end="\n\n", flush=True)
+
+    start = time.monotonic()
+    deadline = start + args.duration if args.duration else math.inf
+    next_report = start + args.every
+    try:
+        while (now := time.monotonic()) < deadline:
+            with contextlib.suppress(queue.Empty):
+                stats.take(keys, *q.get(timeout=max(0.0, min(next_report, deadline) - now)))
+            if next_report <= time.monotonic() < deadline:  # the end has its own report
+                report()
+                next_report += args.every
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sub.undeclare()
+        session.close()
+    while True:  # what arrived before the end still counts
+        try:
+            stats.take(keys, *q.get_nowait())
+        except queue.Empty:
+            break
+    report(final=True)
+    return 0 if stats.streams else 1
+
+
 PUB_SETTLE_S = 0.5  # s `lfd pub` waits after the first subscriber matches
 
 
@@ -423,6 +480,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--brief", action="store_true", help="leave out arrays and nested fields")
     add_bus_flags(p)
     p.set_defaults(func=cmd_echo)
+
+    p = sub.add_parser(
+        "stats", help="rate, gaps, size, losses and stamp age per key",
+        description="Subscribe to KEY (wildcards allowed, prefix lfd/{robot}/ optional) and "
+                    "report per key, every --every seconds over the last --window seconds: "
+                    "message rate, gaps between arrivals (median, longest), mean size, "
+                    "bandwidth, stamp age (wall clock minus header stamp; blank for sim-clock "
+                    "stamps), messages lost by the publishers' sequence numbers (since the "
+                    "start) and decode errors. Exit status 1 if nothing arrived.")
+    p.add_argument("key", nargs="?", default="**", help="key expression (default: everything)")
+    p.add_argument("--window", type=float, default=5.0, help="seconds the rates and gaps cover")
+    p.add_argument("--every", type=float, default=1.0, help="seconds between reports")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0: never)")
+    p.add_argument("--json", action="store_true", help="one JSON line per key and report")
+    add_bus_flags(p)
+    p.set_defaults(func=cmd_stats)
 
     p = sub.add_parser("pub", help="publish one message given as JSON",
                        description="Publish one TYPE message on KEY, e.g. "
