@@ -184,7 +184,8 @@ class BusStats:
 
 
 def _fmt(v: float | int | str | None, spec: str) -> str:
-    return "-" if v is None else format(v, spec)
+    """``v`` formatted by ``spec``, or a dash right-aligned in the same width."""
+    return format(v, spec) if v is not None else "-".rjust(int(spec.split(".")[0] or 0))
 
 
 def format_table(summaries: dict[str, dict[str, float | int | str | None]], prefix: str = "") -> str:
