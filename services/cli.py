@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import importlib
 import json
 import logging
@@ -427,12 +428,56 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    from services.recorder.mcap_io import check_mcap
+
     if not Path(args.input).is_file():
         print(f"lfd replay: no such file {args.input}", file=sys.stderr)
         return 2
+    try:
+        check_mcap(args.input)
+    except ValueError as err:
+        print(f"lfd replay: {err}", file=sys.stderr)
+        return 2
     table = {"input": args.input, "speed": args.speed, "fast": args.fast,
+             "start_s": args.start, "end_s": args.end,
              "name": f"replay-{time.time_ns() % 100000}"}
+    if args.keys:
+        keys = Keys(bus_from_args(args).robot)
+        table["keys"] = [_full_key(keys, k) for k in args.keys]
     return _run_node("replay", table, args)
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from services.recorder.mcap_io import recording_info
+
+    try:
+        info = recording_info(args.input)
+    except OSError as err:
+        print(f"lfd info: {err.strerror or err}: {args.input}", file=sys.stderr)
+        return 2
+    except ValueError as err:
+        print(f"lfd info: {err}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps({**dataclasses.asdict(info), "duration_s": info.duration_s,
+                          "channels": [{**dataclasses.asdict(c), "rate_hz": c.rate_hz}
+                                       for c in info.channels]}, indent=1))
+        return 0
+    start = (time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(info.start_ns / 1e9))
+             if info.start_ns is not None else "-")
+    print(f"{info.path}: {info.file_bytes / 1e6:.1f} MB, {info.messages} messages on "
+          f"{len(info.channels)} keys, {info.duration_s:.1f} s from {start}"
+          + ("" if info.complete else " (cut short: read up to its last complete chunk)"))
+    if info.channels:
+        prefix = Keys().prefix
+        short = [c.key[len(prefix):] if c.key.startswith(prefix) else c.key for c in info.channels]
+        w = max(len("key"), *map(len, short))
+        print(f"{'key':<{w}} {'type':<18} {'messages':>9} {'Hz':>8} {'MB':>8} {'first s':>8} {'last s':>8}")
+        for name, c in zip(short, info.channels, strict=True):
+            rate = f"{c.rate_hz:8.1f}" if c.rate_hz is not None else f"{'-':>8}"
+            print(f"{name:<{w}} {c.type_name[:18]:<18} {c.count:>9} {rate} {c.nbytes / 1e6:>8.2f} "
+                  f"{(c.first_ns - info.start_ns) / 1e9:>8.1f} {(c.last_ns - info.start_ns) / 1e9:>8.1f}")
+    return 0
 
 
 # --------------------------------------------------------------------------- parser
@@ -523,8 +568,24 @@ def build_parser() -> argparse.ArgumentParser:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--speed", type=float, default=1.0, help="speed factor (2 = twice as fast)")
     g.add_argument("--fast", action="store_true", help="as fast as possible")
+    p.add_argument("--keys", action="append", metavar="EXPR",
+                   help="only keys matching this key expression, e.g. 'sensors/skeleton/**' "
+                        "(repeatable; prefix lfd/{robot}/ optional)")
+    p.add_argument("--start", type=float, default=0.0, metavar="S",
+                   help="skip the first S seconds of the recording")
+    p.add_argument("--end", type=float, default=0.0, metavar="S",
+                   help="stop at S seconds into the recording (0: to the end)")
     add_bus_flags(p)
     p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("info", help="what an MCAP recording holds, per key",
+                       description="Read FILE.mcap once and print its duration and, per key, "
+                                   "the message type, count, rate, size and first and last "
+                                   "time (seconds from the start). A file cut short is read "
+                                   "up to its last complete chunk and says so.")
+    p.add_argument("input", help="the MCAP file")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_info)
 
     p = sub.add_parser("router", help="run a Zenoh router from a JSON5 config",
                        description="Open a Zenoh session in router mode (see deploy/).")

@@ -12,7 +12,7 @@ import json
 import logging
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -125,34 +125,131 @@ class Recorded:
     message: Message
 
 
-def read_recording(path: str | Path, *, keys: set[str] | None = None) -> Iterator[Recorded]:
-    """Every message in file order. A file cut short (a recorder killed mid-write) is read
-    up to its last complete chunk; the truncation is logged, not raised."""
+KeyFilter = set[str] | Callable[[str], bool]
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def check_mcap(path: str | Path) -> None:
+    """Raise ValueError naming the file unless it begins as an MCAP file does."""
     with open(path, "rb") as f:
-        reader = NonSeekingReader(f)
-        it = reader.iter_messages(log_time_order=False)
-        while True:
-            try:
-                schema, channel, record = next(it)
-            except StopIteration:
-                return
-            except Exception as err:  # mcap raises several types on a cut-off tail
-                log.info("%s ends early (%s): read what was complete", path, err)
-                return
-            if keys is not None and channel.topic not in keys:
-                continue
-            type_name = channel.metadata.get("lfd_type", "")
-            try:
-                cls = codec.message_type(type_name)
-                data = record.data
-                if schema is not None and schema.name == "foxglove.RawImage":
-                    # Drop the two fields added for Foxglove (messages refuse unknown ones).
-                    obj = json.loads(data)
-                    for extra in FOXGLOVE_IMAGE_EXTRAS:
-                        obj.pop(extra, None)
-                    data = json.dumps(obj).encode()
-                msg = codec.from_json(data, cls, channel.topic)
-            except (ValueError, codec.DecodeError) as err:
-                log.warning("skipping a message on %s: %s", channel.topic, err)
-                continue
-            yield Recorded(channel.topic, record.log_time, msg)
+        head = f.read(len(MCAP_MAGIC))
+    if head != MCAP_MAGIC:
+        raise ValueError(f"{path} is not an MCAP file (it does not begin with the MCAP magic)")
+
+
+class _Records:
+    """(schema, channel, record) in file order, up to the last complete chunk of a file cut
+    short (a recorder killed mid-write): the truncation is logged, not raised. After the
+    loop, ``complete`` says whether the file ended properly (its footer was read)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = path
+        self.complete = False
+
+    def __iter__(self) -> Iterator[tuple[object, object, object]]:
+        check_mcap(self.path)  # garbage is an error, not a recording cut short at byte 0
+        with open(self.path, "rb") as f:
+            it = NonSeekingReader(f).iter_messages(log_time_order=False)
+            while True:
+                try:
+                    yield next(it)
+                except StopIteration:
+                    self.complete = True
+                    return
+                except Exception as err:  # mcap raises several types on a cut-off tail
+                    log.info("%s ends early (%s): read what was complete", self.path, err)
+                    return
+
+
+def read_recording(path: str | Path, *, keys: KeyFilter | None = None,
+                   start_ns: int | None = None, end_ns: int | None = None) -> Iterator[Recorded]:
+    """Every message in file order, optionally only on ``keys`` (a set of keys, or a
+    predicate on the key) and logged in [``start_ns``, ``end_ns``]. A file cut short is read
+    up to its last complete chunk. Filtering happens before decoding."""
+    wanted = keys.__contains__ if isinstance(keys, set | frozenset) else keys
+    for schema, channel, record in _Records(path):
+        if wanted is not None and not wanted(channel.topic):
+            continue
+        if (start_ns is not None and record.log_time < start_ns) or (
+                end_ns is not None and record.log_time > end_ns):
+            continue
+        type_name = channel.metadata.get("lfd_type", "")
+        try:
+            cls = codec.message_type(type_name)
+            data = record.data
+            if schema is not None and schema.name == "foxglove.RawImage":
+                # Drop the two fields added for Foxglove (messages refuse unknown ones).
+                obj = json.loads(data)
+                for extra in FOXGLOVE_IMAGE_EXTRAS:
+                    obj.pop(extra, None)
+                data = json.dumps(obj).encode()
+            msg = codec.from_json(data, cls, channel.topic)
+        except (ValueError, codec.DecodeError) as err:
+            log.warning("skipping a message on %s: %s", channel.topic, err)
+            continue
+        yield Recorded(channel.topic, record.log_time, msg)
+
+
+def first_log_time(path: str | Path) -> int | None:
+    """Log time (ns) of the file's first message, None for a file without messages."""
+    for _, _, record in _Records(path):
+        return record.log_time
+    return None
+
+
+@dataclass(frozen=True)
+class ChannelInfo:
+    """One key of a recording: its message type, how many messages, when, how many bytes."""
+
+    key: str
+    type_name: str
+    count: int
+    first_ns: int
+    last_ns: int
+    nbytes: int  # as stored (JSON), before chunk compression
+
+    @property
+    def rate_hz(self) -> float | None:
+        """Messages per second between the first and the last (None for fewer than two)."""
+        span = (self.last_ns - self.first_ns) / 1e9
+        return (self.count - 1) / span if self.count > 1 and span > 0 else None
+
+
+@dataclass(frozen=True)
+class RecordingInfo:
+    """What a recording holds (``lfd info``)."""
+
+    path: str
+    file_bytes: int
+    complete: bool  # False: the file was cut short (read up to its last complete chunk)
+    messages: int
+    start_ns: int | None  # log time of the first message (wall clock, ns)
+    end_ns: int | None
+    channels: tuple[ChannelInfo, ...]
+
+    @property
+    def duration_s(self) -> float:
+        return 0.0 if self.start_ns is None or self.end_ns is None else (self.end_ns - self.start_ns) / 1e9
+
+
+def recording_info(path: str | Path) -> RecordingInfo:
+    """Read the whole file once (about 0.3 GB/s here, no decoding) and count per channel."""
+    records = _Records(path)
+    counts: dict[str, list] = {}  # key -> [type, count, first, last, bytes]
+    start = end = None
+    for _, channel, record in records:
+        t = record.log_time
+        c = counts.get(channel.topic)
+        if c is None:
+            c = counts[channel.topic] = [channel.metadata.get("lfd_type", ""), 0, t, t, 0]
+        c[1] += 1
+        c[2] = min(c[2], t)
+        c[3] = max(c[3], t)
+        c[4] += len(record.data)
+        start = t if start is None else min(start, t)
+        end = t if end is None else max(end, t)
+    channels = tuple(ChannelInfo(key, *c) for key, c in sorted(counts.items()))
+    return RecordingInfo(str(path), Path(path).stat().st_size, records.complete,
+                         sum(ch.count for ch in channels), start, end, channels)

@@ -5,11 +5,14 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+
+import zenoh
 
 from protocol import codec
 from protocol.messages import CameraFrame
-from services.recorder.mcap_io import McapRecorder, read_recording
+from services.recorder.mcap_io import McapRecorder, first_log_time, read_recording
 from services.runtime import Node, NodeConfig, Publisher
 
 
@@ -76,14 +79,42 @@ class ReplayConfig(NodeConfig):
     input: str = ""  # the MCAP file to play
     speed: float = 1.0  # 1 = original timing, 2 = twice as fast
     fast: bool = False  # ignore timing: as fast as possible
-    keys: list[str] | None = None  # only these keys; None = all
+    keys: list[str] | None = None  # only keys matching these key expressions (wildcards allowed); None = all
+    start_s: float = 0.0  # skip what was logged in the first S seconds of the recording
+    end_s: float = 0.0  # stop at S seconds into the recording (0 = play to the end)
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if not self.input:
             raise ValueError("input: an MCAP file is needed")
-        if self.speed <= 0:
-            raise ValueError("speed must be positive")
+        if not self.speed > 0 or not math.isfinite(self.speed):
+            raise ValueError(f"speed must be a positive factor, got {self.speed!r}")
+        if not self.start_s >= 0 or not math.isfinite(self.start_s):
+            raise ValueError(f"start_s must be >= 0 seconds, got {self.start_s!r}")
+        if not self.end_s >= 0 or not math.isfinite(self.end_s):
+            raise ValueError(f"end_s must be >= 0 seconds (0: to the end), got {self.end_s!r}")
+        if self.end_s and self.end_s <= self.start_s:
+            raise ValueError(f"end_s ({self.end_s}) must come after start_s ({self.start_s})")
+        for expr in self.keys or ():
+            try:
+                zenoh.KeyExpr(expr)
+            except zenoh.ZError as err:
+                why = str(err).split(" at /")[0]  # zenoh appends its Rust source location
+                raise ValueError(f"keys: {expr!r} is not a key expression ({why})") from None
+
+    def key_filter(self) -> Callable[[str], bool] | None:
+        """A predicate on recorded keys, or None for all of them."""
+        if not self.keys:
+            return None
+        exprs = [zenoh.KeyExpr(e) for e in self.keys]
+        verdicts: dict[str, bool] = {}  # a recording has a few dozen keys: decide each once
+
+        def wanted(key: str) -> bool:
+            v = verdicts.get(key)
+            if v is None:
+                v = verdicts[key] = any(e.intersects(zenoh.KeyExpr(key)) for e in exprs)
+            return v
+        return wanted
 
 
 class ReplayNode(Node):
@@ -100,8 +131,15 @@ class ReplayNode(Node):
         wall0 = time.monotonic()
         log0: int | None = None
         count = 0
-        keys = set(self.config.keys) if self.config.keys else None
-        for rec in read_recording(self.config.input, keys=keys):
+        cfg = self.config
+        start_ns = end_ns = None
+        if cfg.start_s or cfg.end_s:
+            t0 = first_log_time(cfg.input)
+            if t0 is not None:
+                start_ns = t0 + round(cfg.start_s * 1e9)
+                end_ns = t0 + round(cfg.end_s * 1e9) if cfg.end_s else None
+        for rec in read_recording(cfg.input, keys=cfg.key_filter(), start_ns=start_ns,
+                                  end_ns=end_ns):
             if log0 is None:
                 log0 = rec.log_time_ns
             if not self.config.fast:

@@ -15,11 +15,14 @@ import numpy as np
 from mcap.reader import make_reader
 
 from protocol.arrays import NDArray
+from protocol.keys import Keys
 from protocol.messages import CameraFrame, Header, SkeletonFrame, TaskCommand
-from services.recorder.mcap_io import read_recording
+from services.recorder.mcap_io import McapRecorder, read_recording
 from services.recorder.node import RecorderConfig, RecorderNode, ReplayConfig, ReplayNode
 from services.runtime import Node
 from tests.helpers import running, until
+
+bus_keys = Keys()
 
 
 class Source(Node):
@@ -117,6 +120,26 @@ async def test_replay_keeps_relative_timing(bus, tmp_path) -> None:
     recorded = np.diff([r.log_time_ns for r in read_recording(path)]) * 1e-9
     assert np.all(np.abs(recorded - 0.4) < 0.2), recorded
     np.testing.assert_allclose(gaps, recorded / 2, atol=0.08)
+
+
+async def test_replay_only_some_keys_and_a_time_window(bus, tmp_path) -> None:
+    path = tmp_path / "w.mcap"
+    rec = McapRecorder(path)
+    t0 = 1_700_000_000_000_000_000
+    frame = _messages()[1][1]
+    for i in range(20):  # 2 s: a command and a skeleton frame every 0.1 s
+        rec.write(bus_keys.task_cmd, TaskCommand(command="teach", skill=str(i)),
+                  log_time_ns=t0 + i * 100_000_000)
+        rec.write(bus_keys.skeleton_raw, frame, log_time_ns=t0 + i * 100_000_000)
+    rec.close()
+    sink = Sink(bus=bus)
+    cfg = ReplayConfig(input=str(path), fast=True, keys=["lfd/baxter/task/*"], start_s=0.5,
+                       end_s=1.0)
+    async with running(sink):
+        assert await ReplayNode(cfg, bus).run(install_signals=False) == 0
+        await until(lambda: len(sink.got) >= 6)
+        await asyncio.sleep(0.2)  # anything else would have arrived by now
+    assert [(k, m.skill) for k, m in sink.got] == [(bus_keys.task_cmd, str(i)) for i in range(5, 11)]
 
 
 class _Stamping(list):
