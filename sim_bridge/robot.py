@@ -5,6 +5,9 @@ send commands, cameras): the bridge node only talks to a ``RobotInterface``, so 
 bridge (``baxter_interface`` joint position mode, the ``/robot/limb/*/endpoint_state`` and
 ``/cameras/*`` topics, the wall clock) would be a second implementation of this class and the
 node would not change. :class:`MujocoRobot` wraps :class:`sim_bridge.sim.Simulator`.
+``sim_bridge.robot_checks.check_robot`` holds any implementation to the contract below
+(names, limits, poses, clock, reaching, speed limits, hold, gripper, cameras) with small,
+slow motions; ``tests/unit/test_robot_contract.py`` runs it on this one.
 
 Conventions are those of the wire: poses in the robot base (torso) frame, quaternions
 (w, x, y, z), camera poses in the optical frame (x right, y down, z forward), gripper
