@@ -60,6 +60,7 @@ SPECS: tuple[KeySpec, ...] = (
     KeySpec("health", "health/{node}", m.Health, "status"),
     KeySpec("fault", "faults/{node}", m.Fault, "event"),
     KeySpec("alive", "alive/{node}", None, "status"),
+    KeySpec("info", "info/{node}", m.NodeInfo, "query"),
     KeySpec("clock", "clock", m.Clock, "sensor"),
     KeySpec("puppet", "sim/puppet", m.PuppetState, "sensor"),
     KeySpec("truth", "sim/truth", m.SimTruth, "sensor"),
@@ -173,3 +174,6 @@ class Keys:
 
     def alive(self, node: str) -> str:
         return self.build("alive", node=node)
+
+    def info(self, node: str) -> str:
+        return self.build("info", node=node)

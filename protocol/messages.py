@@ -421,6 +421,20 @@ class Health(Message):
     rss_bytes: int = 0
 
 
+class NodeInfo(Message):
+    """What a running node is (``lfd describe``): its kind, where it runs, the key templates
+    it reads and writes, and the config it runs with. Served on request, not published."""
+
+    node: str
+    kind: str = ""
+    pid: int = 0
+    host: str = ""
+    started_ns: int = 0  # wall clock
+    inputs: list[str] = msgspec.field(default_factory=list)  # key template names (protocol/keys.py)
+    outputs: list[str] = msgspec.field(default_factory=list)
+    config_json: str = ""  # the node's config dataclass, field -> value, as a JSON object
+
+
 # Every message type by name, for `lfd pub`, the recorder and schema export.
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.__name__: cls
@@ -428,6 +442,6 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         SkeletonFrame, JointState, EndpointState, CameraFrame, ObjectDetections, JointCommand,
         GripperCommand, Fault, Clock, PuppetState, SimTruth, MappedJoints, SegmentEvent,
         Demonstration, SkillModel, Trajectory, TaskCommand, TaskStatus, ExecutorGoal,
-        ExecutorResult, Health,
+        ExecutorResult, Health, NodeInfo,
     )
 }

@@ -252,6 +252,52 @@ def cmd_echo(args: argparse.Namespace) -> int:
     return 0 if (not args.count or count >= args.count) else 1
 
 
+def cmd_describe(args: argparse.Namespace) -> int:
+    bus, keys, session = _open(args)
+    expr = keys.info(args.node) if args.node else keys.pattern("info")
+    infos, errors = [], []
+    try:
+        deadline = time.monotonic() + args.wait
+        # A node that just came up may not be reachable yet: ask again until one answers.
+        while not infos and time.monotonic() < deadline:
+            for reply in session.get(expr, timeout=max(0.2, deadline - time.monotonic())):
+                if reply.ok is None:
+                    errors.append(reply.err.payload.to_string() if reply.err else "error")
+                    continue
+                key = str(reply.ok.key_expr)
+                try:
+                    infos.append(codec.decode(reply.ok.payload.to_bytes(), keys.type_of(key), key))
+                except (codec.DecodeError, LookupError) as err:
+                    errors.append(str(err))
+            if not infos and args.node:
+                time.sleep(0.1)
+    finally:
+        session.close()
+    infos.sort(key=lambda i: i.node)
+    if args.json:
+        rows = []
+        for i in infos:
+            row = codec.to_json_obj(i)
+            row["config"] = json.loads(row.pop("config_json") or "{}")
+            rows.append(row)
+        print(json.dumps(rows, indent=1))
+    for info in [] if args.json else infos:
+        since = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(info.started_ns / 1e9))
+        print(f"{info.node} ({info.kind}) on {info.host}, pid {info.pid}, since {since}")
+        print(f"  inputs:  {', '.join(info.inputs) or '-'}")
+        print(f"  outputs: {', '.join(info.outputs) or '-'}")
+        config = json.loads(info.config_json or "{}")
+        w = max((len(k) for k in config), default=0)
+        for k, v in config.items():
+            print(f"  {k:<{w}} = {json.dumps(v)}")
+    for err in errors:
+        print(f"lfd describe: a reply failed: {err}", file=sys.stderr)
+    if not infos:
+        print(f"lfd describe: no node answered on {expr}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def cmd_stats(args: argparse.Namespace) -> int:
     import queue
 
@@ -515,6 +561,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print JSON")
     add_bus_flags(p)
     p.set_defaults(func=cmd_nodes)
+
+    p = sub.add_parser("describe", help="what a running node is: host, pid, keys, config",
+                       description="Ask running nodes (one by name, or all) what they are: "
+                                   "kind, host, pid, start time, the key templates they read "
+                                   "and write, and every field of the config they run with.")
+    p.add_argument("node", nargs="?", help="node (instance) name; all nodes if left out")
+    p.add_argument("--wait", type=float, default=2.0, help="seconds to wait for answers")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    add_bus_flags(p)
+    p.set_defaults(func=cmd_describe)
 
     p = sub.add_parser("echo", help="print decoded messages on a key, one JSON line each",
                        description="Subscribe to KEY (wildcards allowed, prefix lfd/{robot}/ "

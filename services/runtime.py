@@ -38,7 +38,7 @@ import zenoh
 
 from protocol import codec
 from protocol.keys import DEFAULT_ROBOT, Keys
-from protocol.messages import Header, Health, Message
+from protocol.messages import Header, Health, Message, NodeInfo
 
 log = logging.getLogger("lfd")
 
@@ -419,6 +419,7 @@ class Node:
         self._tasks: list[asyncio.Task[Any]] = []
         self._stop: asyncio.Event | None = None
         self._started = time.monotonic()
+        self._started_ns = time.time_ns()
         self._state = "starting"
 
     # ------------------------------------------------------------------ time
@@ -428,7 +429,7 @@ class Node:
 
     # ------------------------------------------------------------------ declaring
     # Keys every node may use without declaring them.
-    _ALWAYS = frozenset({"health", "fault", "alive", "clock"})
+    _ALWAYS = frozenset({"health", "fault", "alive", "clock", "info"})
 
     def _check_declared(self, key_expr: str, side: str) -> None:
         """Refuse a key the node did not declare: the wiring document must stay true."""
@@ -705,6 +706,16 @@ class Node:
                       msgs_in=msgs_in, msgs_out=msgs_out, decode_errors=errors,
                       last_error=last, rss_bytes=_rss_bytes())
 
+    def describe(self) -> NodeInfo:
+        """What this node is: kind, process, keys and config (served on info/{name})."""
+        return NodeInfo(node=self.name, kind=self.kind, pid=os.getpid(), host=socket.gethostname(),
+                        started_ns=self._started_ns, inputs=list(self.inputs),
+                        outputs=list(self.outputs),
+                        config_json=json.dumps(dataclasses.asdict(self.config), default=str))
+
+    def _serve_info(self, key_expr: str, parameters: str) -> list[tuple[str, Message]]:
+        return [(self.keys.info(self.name), self.describe())]
+
     async def _health_loop(self, pub: Publisher) -> None:
         while True:
             pub.put(self.health())
@@ -725,6 +736,7 @@ class Node:
             # The token says "ready": declared after the node's subscribers, so a peer that
             # reacts to it (the sequencer re-sending a goal) finds them (Zenoh delivers one
             # session's declarations in order).
+            self.queryable(self.keys.info(self.name), self._serve_info)
             self._declared.append(self.session.liveliness().declare_token(self.keys.alive(self.name)))
             self._state = "running"
             self.spawn(self._health_loop(health_pub), name="health")

@@ -1,14 +1,16 @@
-"""`lfd echo` and `lfd stats` against a node on real Zenoh (loopback, a private port)."""
+"""`lfd echo`, `lfd stats` and `lfd describe` against a node on real Zenoh (loopback, a
+private port)."""
 
 from __future__ import annotations
 
 import asyncio
 import json
+import os
 import subprocess
 import sys
 
-from protocol.messages import Header, TaskCommand
-from services.runtime import Node
+from protocol.messages import Header, NodeInfo, TaskCommand
+from services.runtime import Node, NodeConfig
 from tests.helpers import running, until
 
 
@@ -91,3 +93,25 @@ def test_lfd_stats_refuses_a_bad_window(port) -> None:
     out = subprocess.run([sys.executable, "-m", "services.cli", "stats", "--window", "0",
                           "--port", str(port)], capture_output=True, text=True, timeout=30)
     assert out.returncode == 2 and "--window" in out.stderr
+
+
+async def test_lfd_describe_tells_kind_process_keys_and_config(bus) -> None:
+    node = Commander(NodeConfig(name="cmdr", health_period_s=0.5), bus=bus)
+    async with running(node):
+        # Any node can ask another what it is ...
+        replies = await node.query(node.keys.info("cmdr"))
+        proc = _lfd("describe", "cmdr", "--json", "--port", str(bus.port))
+        rc, out, err = await _finish(proc)
+    assert [type(m) for _, m in replies] == [NodeInfo]
+    assert rc == 0, err
+    # ... and so can a person, with the config the node really runs with.
+    (info,) = json.loads(out)
+    assert (info["node"], info["kind"], info["pid"]) == ("cmdr", "commander", os.getpid())
+    assert info["outputs"] == ["task_cmd"] and info["inputs"] == []
+    assert info["config"] == {"name": "cmdr", "health_period_s": 0.5}
+
+
+def test_lfd_describe_with_nobody_there_exits_1(port) -> None:
+    out = subprocess.run([sys.executable, "-m", "services.cli", "describe", "ghost", "--wait",
+                          "0.5", "--port", str(port)], capture_output=True, text=True, timeout=30)
+    assert out.returncode == 1 and "no node answered on lfd/baxter/info/ghost" in out.stderr

@@ -132,6 +132,10 @@ STRATEGIES: dict[type, st.SearchStrategy] = {
                         uptime_s=finite, msgs_in=st.dictionaries(names, st.integers(0, 10**9)),
                         decode_errors=st.dictionaries(names, st.integers(0, 10**9)),
                         last_error=st.text()),
+    m.NodeInfo: st.builds(m.NodeInfo, header=headers, node=names, kind=names,
+                          pid=st.integers(0, 2**22), host=names, started_ns=st.integers(0, 2**62),
+                          inputs=st.lists(names, max_size=3), outputs=st.lists(names, max_size=3),
+                          config_json=st.dictionaries(names, finite, max_size=3).map(json.dumps)),
 }
 
 
