@@ -168,12 +168,12 @@ def cmd_up(args: argparse.Namespace) -> int:
             names = [n for part in (args.nodes or []) for n in part.split(",") if n] or [
                 n for n in available_nodes() if n not in ("replay", "skeleton_replay", "recorder")]
             specs, common = [ChildSpec(n) for n in names], bus_args(args)
-    except cfg.ConfigError as err:
+        policy = RestartPolicy(max_restarts=args.max_restarts, hang_timeout_s=args.hang_timeout)
+    except (cfg.ConfigError, ValueError) as err:
         print(f"lfd up: {err}", file=sys.stderr)
         return 2
     print(f"lfd up: starting {', '.join(s.label for s in specs)}; logs in {args.log_dir}", flush=True)
-    sup = Supervisor(specs, common_args=common, bus=bus,
-                     policy=RestartPolicy(max_restarts=args.max_restarts),
+    sup = Supervisor(specs, common_args=common, bus=bus, policy=policy,
                      log_dir=Path(args.log_dir) if args.log_dir else None,
                      hold_anchor=not (bus.listen or bus.connect or "--connect" in common))
     return sup.run(duration_s=args.duration)
@@ -552,6 +552,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--manifest", help="launch manifest (TOML): which nodes run on which host")
     p.add_argument("--host", help="this host's name in the manifest")
     p.add_argument("--max-restarts", type=int, default=20, help="give up on a node after N quick restarts")
+    p.add_argument("--hang-timeout", type=float, default=15.0, metavar="S",
+                   help="kill and restart a running node that published no health for S "
+                        "seconds (0: never)")
     add_bus_flags(p)
     p.set_defaults(func=cmd_up)
 

@@ -1,7 +1,9 @@
 """`lfd up`: run a set of nodes on this machine, each its own process, restarted on crash.
 
 A crashed node comes back after a back-off that doubles up to a cap and resets after
-the node has run steadily; past a restart limit it is left down and reported. The
+the node has run steadily; past a restart limit it is left down and reported. A node that
+is still running but has gone silent (no ``health/{node}`` for ``hang_timeout_s``: its loop
+is blocked, it is deadlocked or stopped) is killed and comes back the same way. The
 supervisor also holds the embedded-default Zenoh listener, so nodes that come and go
 always find one another on 127.0.0.1.
 """
@@ -18,6 +20,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from protocol.keys import Keys
 from services.runtime import BusConfig, open_session
 
 log = logging.getLogger("lfd.up")
@@ -42,12 +45,17 @@ class RestartPolicy:
     backoff_max_s: float = 10.0  # cap on the doubling delay
     steady_s: float = 30.0  # a run this long resets the back-off and the restart count
     max_restarts: int = 20  # give up on a node after this many quick restarts
+    # A running node that published no health for this long is taken to be hung: killed,
+    # then restarted as after a crash (0: never). Must exceed the nodes' health_period_s.
+    hang_timeout_s: float = 15.0
 
     def __post_init__(self) -> None:
         if self.backoff_initial_s <= 0 or self.backoff_max_s < self.backoff_initial_s:
             raise ValueError("back-off delays must be positive and max >= initial")
         if self.max_restarts < 0:
             raise ValueError("max_restarts must be >= 0")
+        if not self.hang_timeout_s >= 0:
+            raise ValueError(f"hang_timeout_s must be >= 0 (0: off), got {self.hang_timeout_s!r}")
 
 
 class ChildProcess:
@@ -99,6 +107,25 @@ class ChildProcess:
         self.signal_stop()
         self.wait_stopped(time.monotonic() + grace_s)
 
+    def kill(self) -> None:
+        """SIGKILL to the child's process group: a hung node cannot shut down cleanly."""
+        if self.running():
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.proc.pid, signal.SIGKILL)  # type: ignore[union-attr]
+
+
+def silent_for(now: float, started: float, last_health: float | None,
+               policy: RestartPolicy) -> float | None:
+    """How long a running node has been silent, once that is past the policy's hang
+    timeout; None while it is within bounds or the watchdog is off. Only a node heard from
+    since this start can be hung: one whose health this supervisor never receives (not up
+    yet, or on a bus the supervisor does not see) is never killed for silence, and health
+    from an earlier run of the node does not count."""
+    if policy.hang_timeout_s <= 0 or last_health is None or last_health < started:
+        return None
+    silent = now - last_health
+    return silent if silent > policy.hang_timeout_s else None
+
 
 def run_command(spec: ChildSpec, common: list[str]) -> list[str]:
     cmd = [sys.executable, "-m", "services.cli", "run", spec.node, *common, *spec.args]
@@ -118,6 +145,11 @@ class Supervisor:
         self.bus = bus or BusConfig()
         self.hold_anchor = hold_anchor
         self._stopping = False
+        self._health: dict[str, float] = {}  # node name -> monotonic time of its last health
+
+    def _on_health(self, sample: object) -> None:
+        # On a Zenoh thread; a dict store is atomic under the GIL. Only the key matters.
+        self._health[str(sample.key_expr).rsplit("/", 1)[-1]] = time.monotonic()  # type: ignore[attr-defined]
 
     def _on_signal(self, *_: object) -> None:
         self._stopping = True
@@ -125,7 +157,13 @@ class Supervisor:
     def run(self, duration_s: float = 0.0) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._on_signal)
-        anchor = open_session(self.bus) if self.hold_anchor else None
+        watch = self.policy.hang_timeout_s > 0
+        anchor = (open_session(self.bus, take_anchor=self.hold_anchor)
+                  if self.hold_anchor or watch else None)
+        health_sub = None
+        if watch and anchor is not None:
+            health_sub = anchor.declare_subscriber(Keys(self.bus.robot).pattern("health"),
+                                                   self._on_health)
         t0 = time.monotonic()
         try:
             for child in self.children:
@@ -137,6 +175,8 @@ class Supervisor:
                 time.sleep(0.05)
         finally:
             self._stop_all()
+            if health_sub is not None:
+                health_sub.undeclare()
             if anchor is not None:
                 anchor.close()
         return 0
@@ -152,6 +192,12 @@ class Supervisor:
                 continue
             code = child.proc.poll()
             if code is None:
+                silent = silent_for(now, child.started, self._health.get(child.spec.label),
+                                    self.policy)
+                if silent is not None:
+                    log.error("%s (pid %d) published no health for %.1f s: hung; killing it",
+                              child.spec.label, child.proc.pid, silent)
+                    child.kill()
                 continue
             ran = now - child.started
             if ran >= self.policy.steady_s:

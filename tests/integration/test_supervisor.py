@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -9,7 +10,9 @@ import subprocess
 import sys
 import time
 
-from services.supervisor import RestartPolicy
+import pytest
+
+from services.supervisor import RestartPolicy, silent_for
 
 
 def _nodes(port: int) -> dict[str, dict]:
@@ -52,9 +55,43 @@ def test_up_restarts_a_killed_node_and_stops_all(port, tmp_path) -> None:
 
 
 def test_restart_policy_validation() -> None:
-    import pytest
-
     with pytest.raises(ValueError):
         RestartPolicy(backoff_initial_s=0)
     with pytest.raises(ValueError):
         RestartPolicy(backoff_initial_s=5, backoff_max_s=1)
+    with pytest.raises(ValueError, match="hang_timeout_s"):
+        RestartPolicy(hang_timeout_s=-1)
+
+
+def test_silence_counts_only_after_health_from_this_run() -> None:
+    policy = RestartPolicy(hang_timeout_s=5)
+    assert silent_for(100.0, started=10.0, last_health=None, policy=policy) is None  # never heard
+    assert silent_for(100.0, started=10.0, last_health=8.0, policy=policy) is None  # an earlier run
+    assert silent_for(100.0, started=10.0, last_health=96.0, policy=policy) is None  # 4 s: fine
+    assert silent_for(100.0, started=10.0, last_health=94.0, policy=policy) == 6.0  # hung
+    assert silent_for(100.0, 10.0, 94.0, RestartPolicy(hang_timeout_s=0)) is None  # watchdog off
+
+
+def test_up_kills_and_restarts_a_hung_node(port, tmp_path) -> None:
+    sup = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--nodes", "smoother",
+                            "--hang-timeout", "3", "--port", str(port), "--log-dir",
+                            str(tmp_path / "logs")], cwd=tmp_path, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.PIPE, text=True)
+    stopped = None
+    try:
+        rows = _wait_for(port, lambda r: r.get("smoother", {}).get("pid"), 30)
+        stopped = rows["smoother"]["pid"]
+        os.kill(stopped, signal.SIGSTOP)  # alive, but silent: as a node whose loop is stuck
+        frozen = time.monotonic()
+        rows = _wait_for(port, lambda r: r.get("smoother", {}).get("pid") not in (None, "", stopped), 40)
+        assert rows.get("smoother", {}).get("pid") not in (None, "", stopped), rows
+        print(f"hung smoother replaced {time.monotonic() - frozen:.1f} s after it froze")
+    finally:
+        if stopped is not None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(stopped, signal.SIGCONT)
+        sup.send_signal(signal.SIGTERM)
+        _, err = sup.communicate(timeout=20)
+    assert "published no health for" in err and "hung; killing it" in err, err
+    with pytest.raises(ProcessLookupError):
+        os.kill(stopped, 0)  # the frozen process is gone, not left behind

@@ -103,6 +103,7 @@ def samples() -> dict[type[m.Message], m.Message]:
         m.ExecutorGoal(goal_id="hostile", action="hold", arm="hostile", params={"x": 0.1}),
         m.ExecutorResult(goal_id="hostile", action="hold", success=False, detail={"x": 1.0}),
         m.Health(node="hostile", uptime_s=1.0),
+        m.NodeInfo(node="hostile", kind="hostile", config_json="{}"),
     ) for t in [type(msg)]}
 
 
