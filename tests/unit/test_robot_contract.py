@@ -63,30 +63,25 @@ class _NoHold(MujocoRobot):
         pass
 
 
+def _right_arm_checks(robot_type: type[MujocoRobot]) -> list:
+    """The checks of the right arm alone, no cameras (fast), on a fresh robot."""
+    robot = robot_type("assembly")
+    try:
+        return check_robot(robot, arms=("right",), cameras=False)
+    finally:
+        robot.disconnect()
+
+
 @pytest.mark.parametrize("robot_type, failing", [
     (_Deaf, "right reaches a small goal"),
+    (_Teleporting, "right keeps to the speed limit"),
     (_BadQuaternion, "right endpoint is a pose, a wrench and an opening"),
     (_StoppedClock, "clock advances with advance()"),
     (_NoHold, "right holds where it is"),
 ])
 def test_a_broken_robot_fails_its_check(robot_type, failing: str) -> None:
-    robot = robot_type("assembly")
-    try:
-        results = check_robot(robot, arms=("right",), cameras=False)
-    finally:
-        robot.disconnect()
-    failed = _failed(results)
-    assert failing in failed, results
-
-
-def test_a_robot_without_speed_limits_fails() -> None:
-    robot = _Teleporting("assembly")
-    try:
-        results = check_robot(robot, arms=("right",), cameras=False)
-    finally:
-        robot.disconnect()
-    failed = _failed(results)
-    assert "right keeps to the speed limit" in failed, results
+    results = _right_arm_checks(robot_type)
+    assert failing in _failed(results), results
 
 
 def test_an_exception_is_a_named_failure() -> None:
@@ -94,11 +89,7 @@ def test_an_exception_is_a_named_failure() -> None:
         def read_joints(self):
             raise RuntimeError("joint bus down")
 
-    robot = _Broken("assembly")
-    try:
-        results = check_robot(robot, arms=("right",), cameras=False)
-    finally:
-        robot.disconnect()
+    results = _right_arm_checks(_Broken)
     detail = _failed(results)["joint names and limits"]
     assert "RuntimeError: joint bus down" in detail
     # Nothing moved an arm whose joints could not be read.
