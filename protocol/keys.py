@@ -175,5 +175,9 @@ class Keys:
     def alive(self, node: str) -> str:
         return self.build("alive", node=node)
 
+    def relative(self, key: str) -> str:
+        """``key`` without this robot's ``lfd/{robot}/`` prefix (as it is if it has none)."""
+        return key[len(self.prefix):] if key.startswith(self.prefix) else key
+
     def info(self, node: str) -> str:
         return self.build("info", node=node)

@@ -83,10 +83,7 @@ class StreamStats:
         """A payload that did not decode: it counts as traffic and as an error."""
         self.decode_errors += 1
         self.last_error = error
-        self.total += 1
-        self.total_bytes += nbytes
-        self._recent.append(_Arrival(t, nbytes, None))
-        self._expire(t)
+        self.add(t, nbytes)
 
     def _follow_seq(self, source: str, seq: int) -> None:
         last = self._last_seq.get(source)
@@ -188,10 +185,10 @@ def _fmt(v: float | int | str | None, spec: str) -> str:
     return format(v, spec) if v is not None else "-".rjust(int(spec.split(".")[0] or 0))
 
 
-def format_table(summaries: dict[str, dict[str, float | int | str | None]], prefix: str = "") -> str:
-    """A table a person reads: one line per key (``prefix`` cut off the key)."""
-    short = {key: key[len(prefix):] if prefix and key.startswith(prefix) else key
-             for key in summaries}
+def format_table(summaries: dict[str, dict[str, float | int | str | None]],
+                 keys: Keys | None = None) -> str:
+    """A table a person reads: one line per key (relative to ``keys``' robot if given)."""
+    short = {key: keys.relative(key) if keys else key for key in summaries}
     w = max([len("key"), *map(len, short.values())])
     head = (f"{'key':<{w}} {'type':<16} {'Hz':>7} {'gap p50':>8} {'gap max':>8} {'bytes':>8} "
             f"{'kB/s':>8} {'age p50':>8} {'lost':>5} {'errors':>6}")

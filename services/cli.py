@@ -252,6 +252,11 @@ def cmd_echo(args: argparse.Namespace) -> int:
     return 0 if (not args.count or count >= args.count) else 1
 
 
+def _local_time(ns: int) -> str:
+    """A wall-clock stamp (ns) as this machine's local date and time, to the second."""
+    return time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(ns / 1e9))
+
+
 def cmd_describe(args: argparse.Namespace) -> int:
     bus, keys, session = _open(args)
     expr = keys.info(args.node) if args.node else keys.pattern("info")
@@ -274,22 +279,22 @@ def cmd_describe(args: argparse.Namespace) -> int:
     finally:
         session.close()
     infos.sort(key=lambda i: i.node)
+    rows = []
+    for info in infos:
+        row = codec.to_json_obj(info)
+        row["config"] = json.loads(row.pop("config_json") or "{}")
+        rows.append(row)
     if args.json:
-        rows = []
-        for i in infos:
-            row = codec.to_json_obj(i)
-            row["config"] = json.loads(row.pop("config_json") or "{}")
-            rows.append(row)
         print(json.dumps(rows, indent=1))
-    for info in [] if args.json else infos:
-        since = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(info.started_ns / 1e9))
-        print(f"{info.node} ({info.kind}) on {info.host}, pid {info.pid}, since {since}")
-        print(f"  inputs:  {', '.join(info.inputs) or '-'}")
-        print(f"  outputs: {', '.join(info.outputs) or '-'}")
-        config = json.loads(info.config_json or "{}")
-        w = max((len(k) for k in config), default=0)
-        for k, v in config.items():
-            print(f"  {k:<{w}} = {json.dumps(v)}")
+    else:
+        for info, row in zip(infos, rows, strict=True):
+            print(f"{info.node} ({info.kind}) on {info.host}, pid {info.pid}, "
+                  f"since {_local_time(info.started_ns)}")
+            print(f"  inputs:  {', '.join(info.inputs) or '-'}")
+            print(f"  outputs: {', '.join(info.outputs) or '-'}")
+            w = max((len(k) for k in row["config"]), default=0)
+            for k, v in row["config"].items():
+                print(f"  {k:<{w}} = {json.dumps(v)}")
     for err in errors:
         print(f"lfd describe: a reply failed: {err}", file=sys.stderr)
     if not infos:
@@ -326,7 +331,7 @@ def cmd_stats(args: argparse.Namespace) -> int:
             for key, s in summaries.items():
                 print(json.dumps({"key": key, "final": final, **s}), flush=True)
         else:
-            print(format_table(summaries, keys.prefix) if summaries else "no messages yet",
+            print(format_table(summaries, keys) if summaries else "no messages yet",
                   end="\n\n", flush=True)
 
     start = time.monotonic()
@@ -509,14 +514,12 @@ def cmd_info(args: argparse.Namespace) -> int:
                           "channels": [{**dataclasses.asdict(c), "rate_hz": c.rate_hz}
                                        for c in info.channels]}, indent=1))
         return 0
-    start = (time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(info.start_ns / 1e9))
-             if info.start_ns is not None else "-")
+    start = _local_time(info.start_ns) if info.start_ns is not None else "-"
     print(f"{info.path}: {info.file_bytes / 1e6:.1f} MB, {info.messages} messages on "
           f"{len(info.channels)} keys, {info.duration_s:.1f} s from {start}"
           + ("" if info.complete else " (cut short: read up to its last complete chunk)"))
     if info.channels:
-        prefix = Keys().prefix
-        short = [c.key[len(prefix):] if c.key.startswith(prefix) else c.key for c in info.channels]
+        short = [Keys().relative(c.key) for c in info.channels]
         w = max(len("key"), *map(len, short))
         print(f"{'key':<{w}} {'type':<18} {'messages':>9} {'Hz':>8} {'MB':>8} {'first s':>8} {'last s':>8}")
         for name, c in zip(short, info.channels, strict=True):

@@ -73,9 +73,9 @@ class ActionSettings:
     follow_catch_up_fraction: float = 0.25  # follow: fraction of the speed limit used until the arm has caught up
     follow_keepalive_s: float = 0.04  # follow: a target reached unchanged is repeated once this long (s) passed without a fresh one (so within it plus a joint-state period), not every tick (0: every tick)
     state_timeout_s: float = 1.0  # wall s without a joint state during motion: fault, hold
-    table_z: float = -0.18  # table surface height in the base frame (m)
-    table_x: list[float] = field(default_factory=lambda: [0.35, 1.45])  # table top's x extent in the base frame (m)
-    table_y: list[float] = field(default_factory=lambda: [-0.6, 0.6])  # table top's y extent in the base frame (m)
+    table_z: float = TableGuard.z  # table surface height in the base frame (m)
+    table_x: list[float] = field(default_factory=lambda: list(TableGuard.x_range))  # table top's x extent in the base frame (m)
+    table_y: list[float] = field(default_factory=lambda: list(TableGuard.y_range))  # table top's y extent in the base frame (m)
     follow_near_table_fraction: float = 0.5  # follow: fraction of the speed limit while the last command was within 15 cm of the table keep-out (the arm lags less, and touches softer)
     follow_table_clearance: float = 0.05  # follow: the gripper and wrist keep this far from the table top, above and beside it (m); < 0 turns the guard off
     block_height: float = 0.025  # brick body height without studs (m)

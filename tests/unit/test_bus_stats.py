@@ -117,7 +117,7 @@ def test_table_names_every_key_and_leaves_unknown_figures_blank() -> None:
     stats = BusStats()
     stats.stream("lfd/baxter/robot/joint_states").add(0.0, 800)
     stats.stream("lfd/baxter/sensors/camera/right_hand_camera/rgb").add(0.0, 5)
-    text = format_table(stats.summaries(0.0), "lfd/baxter/")
+    text = format_table(stats.summaries(0.0), Keys())
     lines = text.splitlines()
     assert lines[0].startswith("key") and len(lines) == 4
     assert lines[2].startswith("robot/joint_states ")
