@@ -7,7 +7,7 @@ variant crosses the same process boundary and runs under the same conditions:
 - ``typed``: the pinger node publishes a message (header stamp, msgpack encode); the echo
   node decodes it and its handler publishes a reply, which the pinger decodes. Both
   handlers are plain functions subscribed ``inline``, so each runs on Zenoh's thread when
-  its node's loop is idle (services/runtime.py).
+  its node's loop is idle (services/runtime/node.py).
 - ``bare``: put bytes of the same size; the echo's subscriber callback puts the sample
   straight back.
 - ``copy``: bare, but every receiver reads the payload out (``to_bytes``) and the echo puts

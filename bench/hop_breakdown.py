@@ -50,14 +50,15 @@ STAGES = ("transfer in", "decode", "hand-off", "compute", "publish", "transfer o
 def node_main(port: int, out: Path) -> int:
     """The smoother node with stamps around each stage of its receive-to-publish path."""
     from protocol import codec
-    from services import runtime
     from services.runtime import BusConfig, run_node
+    from services.runtime import node as runtime_node
+    from services.runtime import streams as runtime_streams
     from services.smoother.node import SmootherNode
 
     stamps: dict[int, dict[str, int]] = {}
     decoder = codec.decoder
 
-    class StampedCodec:  # what runtime.py calls on the Zenoh thread
+    class StampedCodec:  # what services/runtime/node.py calls on the Zenoh thread
         DecodeError = codec.DecodeError
         encoder = staticmethod(codec.encoder)
         decode = staticmethod(codec.decode)
@@ -74,8 +75,8 @@ def node_main(port: int, out: Path) -> int:
 
             return stamped
 
-    runtime.codec = StampedCodec  # type: ignore[assignment]
-    on_frame, put = SmootherNode.on_frame, runtime.Publisher.put
+    runtime_node.codec = StampedCodec  # type: ignore[assignment]
+    on_frame, put = SmootherNode.on_frame, runtime_streams.Publisher.put
     current: list[dict[str, int]] = []
 
     def stamped_on_frame(self: SmootherNode, key: str, frame: Any) -> None:
@@ -85,13 +86,13 @@ def node_main(port: int, out: Path) -> int:
         on_frame(self, key, frame)
         rec["published"] = time.perf_counter_ns()
 
-    def stamped_put(self: runtime.Publisher, msg: Any, **kw: Any) -> None:
+    def stamped_put(self: runtime_streams.Publisher, msg: Any, **kw: Any) -> None:
         if current:
             current[0]["put"] = time.perf_counter_ns()
         put(self, msg, **kw)
 
     SmootherNode.on_frame = stamped_on_frame  # type: ignore[method-assign]
-    runtime.Publisher.put = stamped_put  # type: ignore[method-assign]
+    runtime_streams.Publisher.put = stamped_put  # type: ignore[method-assign]
     node = SmootherNode(bus=BusConfig(port=port))
     try:
         return run_node(node.run())

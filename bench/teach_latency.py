@@ -95,7 +95,7 @@ from protocol.messages import (  # noqa: E402
 )
 from services.executor import ik  # noqa: E402
 from services.runtime import BusConfig, Node, free_port, open_session, zenoh_config  # noqa: E402
-from services.supervisor import ChildProcess, ChildSpec, run_command  # noqa: E402
+from services.runtime.supervisor import ChildProcess, ChildSpec, run_command  # noqa: E402
 
 ARM = "right"
 ROBOT_NAMES = list(arm_joint_names("right")) + list(arm_joint_names("left"))

@@ -27,8 +27,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from protocol import baxter
-from sim_bridge import cameras
+from protocol import baxter, cameras
 
 # The joint state lists both arms' joints first, then the fingers; noise goes on the arms'.
 N_ARM_JOINTS = len(baxter.ARMS) * len(baxter.JOINT_SUFFIXES)

@@ -35,8 +35,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must precede th
 
 import mujoco  # noqa: E402
 
-from protocol import baxter  # noqa: E402
-from sim_bridge import cameras  # noqa: E402
+from protocol import (
+    baxter,  # noqa: E402
+    cameras,  # noqa: E402
+)
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 SCENES: dict[str, str] = {
@@ -104,7 +106,7 @@ class CameraInfo:
     """Intrinsics of one rendered image size plus the camera pose in the base frame.
 
     The pose is that of the **optical frame**: x right, y down, z forward (OpenCV/ROS
-    convention), so :func:`sim_bridge.cameras.project` applies directly."""
+    convention), so :func:`protocol.cameras.project` applies directly."""
 
     name: str
     intrinsics: cameras.Intrinsics

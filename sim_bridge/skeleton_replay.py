@@ -28,9 +28,9 @@ import numpy as np
 
 from protocol.arrays import NDArray
 from protocol.kinect import JOINT_INDEX, NOT_TRACKED, PUPPET_JOINTS
+from protocol.kinect_csv import KinectRecording, read_kinect_csv
 from protocol.messages import Header, PuppetState, SkeletonFrame
 from services.runtime import Node, NodeConfig
-from sim_bridge.kinect_csv import KinectRecording, read_kinect_csv
 
 FRAME_ID = "kinect"
 SETTLE_S = 0.3  # after a subscriber appears, before the first frame

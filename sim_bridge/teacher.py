@@ -60,6 +60,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from protocol.baxter import ARMS, LOWER, UPPER
+from protocol.cameras import quat_to_matrix
 from protocol.kinect import (
     INFERRED,
     JOINT_INDEX,
@@ -71,7 +72,6 @@ from protocol.kinect import (
 )
 from services.executor import ik
 from services.mapper.skeleton_map import MapperConfig, map_batch
-from sim_bridge.cameras import quat_to_matrix
 
 J = JOINT_INDEX
 

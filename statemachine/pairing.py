@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim_bridge.cameras import from_camera
+from protocol.cameras import from_camera
 
 _KINECT_TO_OPTICAL = np.array([-1.0, -1.0, 1.0])  # Kinect frame = optical frame turned pi about z
 # Detections kept for pairing: frames wait at most max_wait_s, so 32 covers a 30 Hz camera

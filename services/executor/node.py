@@ -38,9 +38,9 @@ from protocol.messages import (
     ObjectDetections,
     Trajectory,
 )
-from services.clock import stamp_order
 from services.executor.actions import ActionResult, Actions, ActionSettings, RobotFault, RobotIO
 from services.runtime import Node, NodeConfig
+from services.runtime.clock import stamp_order
 
 
 @dataclass

@@ -42,7 +42,6 @@ from protocol.messages import (
     TaskCommand,
     Trajectory,
 )
-from services.clock import stamp_order
 from services.learner import metrics
 from services.learner.gmm import DEFAULT_STATES, GMMParams, fit_gmm
 from services.learner.gmr import GMR, to_trajectory
@@ -50,6 +49,7 @@ from services.learner.resample import DEFAULT_POINTS, DemoArrays, DemoError, sta
 from services.learner.select_states import MAX_STATES, Criterion, select_states
 from services.learner.store import DemoStore, StoreError, validate_id
 from services.runtime import Node, NodeConfig
+from services.runtime.clock import stamp_order
 
 # The mapper drives S0, S1, E0 and E1 from the skeleton; the wrist joints are held fixed
 # while teaching, so modelling them would only add flat, degenerate dimensions.

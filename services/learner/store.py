@@ -18,7 +18,6 @@ from __future__ import annotations
 import logging
 import os
 import re
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +25,7 @@ from typing import TypeVar
 
 from protocol.codec import DecodeError, decode, encode
 from protocol.messages import Demonstration, Message, SkillModel
+from services.runtime.files import TMP_SUFFIX, atomic_write, fsync_dir
 
 log = logging.getLogger("lfd.learner.store")
 
@@ -33,7 +33,6 @@ log = logging.getLogger("lfd.learner.store")
 # hidden files, no '..'), at most 128 characters. Nothing can name a path elsewhere.
 _ID = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]{0,127}")
 SUFFIX = ".msgpack"
-TMP_SUFFIX = ".tmp"
 
 M = TypeVar("M", bound=Message)
 
@@ -61,30 +60,6 @@ def validate_id(value: str, what: str = "id") -> str:
             "not starting with '.' and without '..'"
         )
     return value
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def atomic_write(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that ``path`` is never seen half-written."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    # The rename is only durable once the directory entry is on disk.
-    _fsync_dir(path.parent)
 
 
 class _Shelf:
@@ -175,7 +150,7 @@ class _Shelf:
             path.unlink()
         except FileNotFoundError:
             return False
-        _fsync_dir(self.dir)
+        fsync_dir(self.dir)
         return True
 
 

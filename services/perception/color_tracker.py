@@ -8,7 +8,7 @@ minimum area. For each blob:
 
 * centroid (contour moments) and area in pixels;
 * the blob's pixels with a valid depth (finite, inside ``[min_depth, max_depth]``) are
-  back-projected with the intrinsics (:func:`sim_bridge.cameras.backproject`) and moved to
+  back-projected with the intrinsics (:func:`protocol.cameras.backproject`) and moved to
   the base frame with the camera pose; pixels whose depth is far from the blob's median
   (``depth_tolerance``: edge pixels that hit the table behind, sensor noise) are dropped.
   Too few valid pixels (``min_valid_fraction``): no detection, never a guess;
@@ -39,8 +39,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from protocol.cameras import Intrinsics, backproject, from_camera
 from services.perception.grasps import fold_pi
-from sim_bridge.cameras import Intrinsics, backproject, from_camera
 
 # One HSV box: (h_lo, s_lo, v_lo, h_hi, s_hi, v_hi), inclusive, H in 0-180, S and V in 0-255.
 HsvRange = tuple[int, int, int, int, int, int]

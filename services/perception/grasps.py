@@ -25,7 +25,7 @@ import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from services.learner.store import atomic_write
+from services.runtime.files import atomic_write
 
 LIBRARY_FORMAT = "lfd-grasp-library"
 LIBRARY_VERSION = 1

@@ -8,8 +8,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from protocol.cameras import Intrinsics
 from protocol.messages import CameraFrame, Header, ObjectDetection, ObjectDetections
-from services.clock import stamp_order
 from services.perception.color_tracker import (
     COLOR_PRESETS,
     ColorSpec,
@@ -18,7 +18,7 @@ from services.perception.color_tracker import (
     track,
 )
 from services.runtime import Node, NodeConfig
-from sim_bridge.cameras import Intrinsics
+from services.runtime.clock import stamp_order
 
 
 @dataclass

@@ -36,8 +36,8 @@ import numpy as np
 from sklearn.cluster import KMeans
 from sklearn.neighbors import KNeighborsClassifier
 
-from services.learner.store import atomic_write
 from services.perception.grasps import fold_pi
+from services.runtime.files import atomic_write
 
 MODEL_FORMAT = "lfd-recogniser"
 MODEL_VERSION = 1

@@ -18,7 +18,7 @@ from services.runtime import free_port
 def test_lfd_demo_fast_seats_the_block(tmp_path) -> None:
     out = tmp_path / "demo-out"
     t0 = time.monotonic()
-    proc = subprocess.run([sys.executable, "-m", "services.cli", "demo", "--fast", "--out", str(out),
+    proc = subprocess.run([sys.executable, "-m", "lfd.cli", "demo", "--fast", "--out", str(out),
                            "--port", str(free_port()), "--timeout", "400"],
                           capture_output=True, text=True, timeout=900)
     wall = time.monotonic() - t0

@@ -15,8 +15,8 @@ import sys
 import numpy as np
 import pytest
 
+from lfd import follow
 from protocol.messages import PuppetState
-from services import follow
 from services.runtime import Node
 from tests.helpers import running
 
@@ -70,7 +70,7 @@ async def test_a_recorded_wave_drives_the_robot_arm(bus, kinect_dir, tmp_path) -
 
 
 def test_lfd_follow_refuses_a_missing_recording(tmp_path) -> None:
-    r = subprocess.run([sys.executable, "-m", "services.cli", "follow", str(tmp_path / "nope.csv"),
+    r = subprocess.run([sys.executable, "-m", "lfd.cli", "follow", str(tmp_path / "nope.csv"),
                         "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert "nope.csv: no such file" in r.stderr
@@ -80,7 +80,7 @@ def test_lfd_follow_refuses_a_missing_recording(tmp_path) -> None:
 def test_lfd_follow_refuses_a_file_with_no_frames_before_starting(tmp_path) -> None:
     bad = tmp_path / "bad.csv"
     bad.write_text("hello,world\n1,2,3\n")
-    r = subprocess.run([sys.executable, "-m", "services.cli", "follow", str(bad),
+    r = subprocess.run([sys.executable, "-m", "lfd.cli", "follow", str(bad),
                         "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert "bad.csv: no valid frames" in r.stderr and "nodes up" not in r.stdout

@@ -103,7 +103,7 @@ async def sim_bridge(bus: BusConfig, seed: int, head_rate_hz: float) -> AsyncIte
     log_path = Path(tempfile.mkdtemp(prefix="sim_bridge_")) / "sim_bridge.log"
     log = log_path.open("w")  # closed in the finally below
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "services.cli", "run", "sim_bridge", "--port", str(bus.port),
+        sys.executable, "-m", "lfd.cli", "run", "sim_bridge", "--port", str(bus.port),
         "--scene", "assembly", "--seed", str(seed), "--fast", "true",
         "--head-rate-hz", str(head_rate_hz), "--wrist-rate-hz", "0", "--truth-rate-hz", "20",
         cwd=REPO, stdout=log, stderr=log)

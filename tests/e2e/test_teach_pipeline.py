@@ -17,8 +17,8 @@ import time
 import numpy as np
 import pytest
 
+from lfd import teach
 from protocol.messages import EndpointState
-from services import teach
 from services.runtime import Node
 
 DEMOS = 3
@@ -45,12 +45,6 @@ class ForceProbe(Node):
 @pytest.mark.slow
 @pytest.mark.timeout(400)
 async def test_teaching_session_is_segmented_and_followed(bus) -> None:
-    try:
-        for name in teach.MODULES:
-            teach.node_class(name)
-    except teach.MissingNodeError as err:
-        print(f"skipping: {err}")
-        pytest.skip(str(err))
     lines: list[str] = []
     opt = teach.TeachOptions(demos=DEMOS, seed=1, timeout_s=300.0)
     probe = ForceProbe(bus=bus)

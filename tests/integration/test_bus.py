@@ -105,12 +105,12 @@ async def test_health_published_every_second(bus) -> None:
 
 
 def _lfd(*args: str, timeout: float = 20) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "lfd.cli", *args], capture_output=True,
                           text=True, timeout=timeout)
 
 
 def test_liveliness_in_lfd_nodes_and_gone_after_kill(port, tmp_path) -> None:
-    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "run", "recorder", "--port",
+    proc = subprocess.Popen([sys.executable, "-m", "lfd.cli", "run", "recorder", "--port",
                              str(port), "--output", str(tmp_path / "r.mcap"), "--name", "rec1"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:

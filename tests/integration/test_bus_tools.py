@@ -25,7 +25,7 @@ class Commander(Node):
 
 
 def _lfd(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "services.cli", *args],
+    return subprocess.Popen([sys.executable, "-m", "lfd.cli", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -84,13 +84,13 @@ async def test_lfd_stats_reports_rate_and_counts_lost_messages(bus) -> None:
 
 
 def test_lfd_stats_with_nothing_to_hear_exits_1(port) -> None:
-    out = subprocess.run([sys.executable, "-m", "services.cli", "stats", "--duration", "0.5",
+    out = subprocess.run([sys.executable, "-m", "lfd.cli", "stats", "--duration", "0.5",
                           "--port", str(port)], capture_output=True, text=True, timeout=30)
     assert out.returncode == 1 and "no messages yet" in out.stdout
 
 
 def test_lfd_stats_refuses_a_bad_window(port) -> None:
-    out = subprocess.run([sys.executable, "-m", "services.cli", "stats", "--window", "0",
+    out = subprocess.run([sys.executable, "-m", "lfd.cli", "stats", "--window", "0",
                           "--port", str(port)], capture_output=True, text=True, timeout=30)
     assert out.returncode == 2 and "--window" in out.stderr
 
@@ -112,6 +112,6 @@ async def test_lfd_describe_tells_kind_process_keys_and_config(bus) -> None:
 
 
 def test_lfd_describe_with_nobody_there_exits_1(port) -> None:
-    out = subprocess.run([sys.executable, "-m", "services.cli", "describe", "ghost", "--wait",
+    out = subprocess.run([sys.executable, "-m", "lfd.cli", "describe", "ghost", "--wait",
                           "0.5", "--port", str(port)], capture_output=True, text=True, timeout=30)
     assert out.returncode == 1 and "no node answered on lfd/baxter/info/ghost" in out.stderr

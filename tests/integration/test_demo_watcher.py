@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import asyncio
 
+from lfd.demo import Watcher
 from protocol.messages import EndpointState, TaskCommand, TaskStatus
-from services.demo import Watcher
 from services.runtime import Node
 from tests.helpers import running
 

@@ -14,9 +14,9 @@ import math
 import numpy as np
 import pytest
 
+from lfd import grasp_scan as gs
 from services.perception import recogniser as rec
 from services.perception.grasps import GraspLibrary
-from sim_bridge import grasp_scan as gs
 
 ACCURACY_BAR = 0.90
 LAYOUTS = 27  # one in three held out

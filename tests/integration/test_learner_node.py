@@ -12,11 +12,11 @@ import pytest
 from protocol.arrays import NDArray
 from protocol.baxter import arm_joint_names
 from protocol.messages import Header, MappedJoints, SegmentEvent, TaskCommand
-from services.config import build
 from services.learner import metrics
 from services.learner.node import LearnerConfig, LearnerNode
 from services.learner.resample import DemoArrays, resample
 from services.runtime import BusConfig, Node
+from services.runtime.config import build
 from tests.helpers import free_port, running
 
 DT_NS = 33_333_333  # 30 Hz

@@ -153,13 +153,13 @@ class _Stamping(list):
 
 def test_sigkilled_recorder_leaves_readable_file(port, tmp_path) -> None:
     path = tmp_path / "k.mcap"
-    rec = subprocess.Popen([sys.executable, "-m", "services.cli", "run", "recorder", "--port", str(port),
+    rec = subprocess.Popen([sys.executable, "-m", "lfd.cli", "run", "recorder", "--port", str(port),
                             "--output", str(path)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     pub = None
     try:
         time.sleep(2.5)
         # --wait 10: publish once the recorder subscribes (a loaded machine starts it slowly).
-        pub = subprocess.Popen([sys.executable, "-m", "services.cli", "pub", "task/cmd", "TaskCommand",
+        pub = subprocess.Popen([sys.executable, "-m", "lfd.cli", "pub", "task/cmd", "TaskCommand",
                                 '{"command": "teach"}', "--port", str(port), "--repeat", "50",
                                 "--wait", "10"])
         pub.wait(20)

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from protocol.arrays import NDArray
+from protocol.cameras import matrix_to_quat, to_camera
 from protocol.kinect import JOINT_INDEX, N_JOINTS
 from protocol.messages import (
     Clock,
@@ -29,7 +30,6 @@ from protocol.messages import (
     Trajectory,
 )
 from services.runtime import Node
-from sim_bridge.cameras import matrix_to_quat, to_camera
 from statemachine.hsm import ACTION_FOR_STATE
 from statemachine.node import SequencerConfig, SequencerNode, kinect_to_base
 from tests.helpers import running, until

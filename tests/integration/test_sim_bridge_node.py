@@ -12,7 +12,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from protocol import baxter  # noqa: E402
+from protocol import (
+    baxter,  # noqa: E402
+    cameras,  # noqa: E402
+)
 from protocol.arrays import NDArray  # noqa: E402
 from protocol.messages import (  # noqa: E402
     Fault,
@@ -22,7 +25,6 @@ from protocol.messages import (  # noqa: E402
     PuppetState,
 )
 from services.runtime import Node  # noqa: E402
-from sim_bridge import cameras  # noqa: E402
 from sim_bridge.node import SimBridgeConfig, SimBridgeNode, _ScriptedMotion  # noqa: E402
 from sim_bridge.robot import MujocoRobot  # noqa: E402
 from sim_bridge.sim_tools import scripted_targets  # noqa: E402

@@ -8,8 +8,8 @@ import time
 import numpy as np
 
 from protocol.kinect import NOT_TRACKED
+from protocol.kinect_csv import read_kinect_csv
 from services.runtime import Node
-from sim_bridge.kinect_csv import read_kinect_csv
 from sim_bridge.skeleton_replay import SkeletonReplayConfig, SkeletonReplayNode
 from tests.helpers import running
 
@@ -85,7 +85,7 @@ async def test_replay_original_timestamps_faster_and_looping(bus, kinect_dir) ->
 
 
 async def test_lfd_skeleton_replay_command(bus, kinect_dir) -> None:
-    from services.cli import main
+    from lfd.cli import main
 
     path = kinect_dir / "Ges02_balancinghands.csv"
     rec = read_kinect_csv(path)

@@ -12,11 +12,11 @@ import time
 
 import pytest
 
-from services.supervisor import RestartPolicy, silent_for
+from services.runtime.supervisor import RestartPolicy, silent_for
 
 
 def _nodes(port: int) -> dict[str, dict]:
-    out = subprocess.run([sys.executable, "-m", "services.cli", "nodes", "--json", "--port", str(port),
+    out = subprocess.run([sys.executable, "-m", "lfd.cli", "nodes", "--json", "--port", str(port),
                           "--wait", "1.2"], capture_output=True, text=True, timeout=20)
     return {r["node"]: r for r in json.loads(out.stdout or "[]") if r["alive"]}
 
@@ -32,7 +32,7 @@ def _wait_for(port: int, pred, timeout: float) -> dict[str, dict]:
 
 
 def test_up_restarts_a_killed_node_and_stops_all(port, tmp_path) -> None:
-    sup = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--nodes", "smoother,recorder",
+    sup = subprocess.Popen([sys.executable, "-m", "lfd.cli", "up", "--nodes", "smoother,recorder",
                             "--port", str(port), "--log-dir", str(tmp_path / "logs")],
                            cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -73,7 +73,7 @@ def test_silence_counts_only_after_health_from_this_run() -> None:
 
 
 def test_up_kills_and_restarts_a_hung_node(port, tmp_path) -> None:
-    sup = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--nodes", "smoother",
+    sup = subprocess.Popen([sys.executable, "-m", "lfd.cli", "up", "--nodes", "smoother",
                             "--hang-timeout", "3", "--port", str(port), "--log-dir",
                             str(tmp_path / "logs")], cwd=tmp_path, stdout=subprocess.DEVNULL,
                            stderr=subprocess.PIPE, text=True)

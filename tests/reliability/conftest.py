@@ -25,7 +25,7 @@ from protocol import codec
 from protocol.keys import SPECS, Keys, KeySpec
 from protocol.messages import Health, Message
 from services.runtime import BusConfig, open_session
-from services.supervisor import ChildProcess, ChildSpec, run_command, stop_all
+from services.runtime.supervisor import ChildProcess, ChildSpec, run_command, stop_all
 
 REPO = Path(__file__).resolve().parents[2]
 DEPLOY = REPO / "deploy"
@@ -34,7 +34,7 @@ KEYS = Keys()
 
 def lfd(*args: str) -> list[str]:
     """The `lfd` command line, run with this interpreter (as the supervisor does)."""
-    return [sys.executable, "-m", "services.cli", *args]
+    return [sys.executable, "-m", "lfd.cli", *args]
 
 
 def wiring_inputs(node: str) -> list[KeySpec]:
@@ -133,7 +133,7 @@ def _is_our_node(pid: int) -> bool:
         cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
     except OSError:
         return False
-    return b"services.cli" in cmdline
+    return b"lfd.cli" in cmdline
 
 
 def rss_kib(pid: int) -> dict[str, int]:

@@ -31,11 +31,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from services.supervisor import ChildProcess, ChildSpec, stop_all
+from services.runtime.supervisor import ChildProcess, ChildSpec, stop_all
 
 REPO = Path(__file__).resolve().parents[2]
 DEPLOY = REPO / "deploy"
-LFD = [sys.executable, "-m", "services.cli"]  # `lfd`, as the venv's console script runs it
+LFD = [sys.executable, "-m", "lfd.cli"]  # `lfd`, as the venv's console script runs it
 
 
 def netns_unavailable() -> str:

@@ -32,8 +32,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from services.learner.store import TMP_SUFFIX, DemoStore
+from services.learner.store import DemoStore
 from services.runtime import free_port
+from services.runtime.files import TMP_SUFFIX
 from tests.reliability.netns import LFD, REPO, EventLog, Processes, in_dir, time_to_still
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]

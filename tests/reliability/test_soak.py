@@ -27,8 +27,8 @@ import pytest
 from protocol import codec
 from protocol import messages as m
 from services.executor.node import ExecutorConfig
-from services.registry import available_nodes
 from services.runtime import BusConfig, free_port
+from services.runtime.registry import node_names
 from tests.reliability.conftest import (
     KEYS,
     Fleet,
@@ -45,7 +45,7 @@ SOAK_S = float(os.environ.get("LFD_SOAK_S", "120"))
 MAX_GROWTH = 0.10
 WARM_CYCLES = 2  # teach/learn cycles before the memory baseline (at the latest: half-way)
 ARM = ExecutorConfig().arm
-NODES = tuple(n for n in available_nodes() if n not in ("replay", "skeleton_replay", "recorder"))
+NODES = tuple(n for n in node_names() if n not in ("replay", "skeleton_replay", "recorder"))
 DEMO_S = 11.0  # one synthetic demonstration plus the pause after it (about 9 + 2 s)
 # What each node sends that another must receive: (key, sender, receivers).
 LINKS = (
@@ -63,7 +63,7 @@ def _manifest(tmp: Path) -> Path:
         "sim_bridge": ["--scene", "teach"],
         "teacher": ["--demos", str(demos)],
         "learner": ["--data-dir", str(tmp / "data"), "--duration-s", "8"],
-        # As `lfd demo` runs them (see services/demo.py for why).
+        # As `lfd demo` runs them (see lfd/demo.py for why).
         "sequencer": ["--demos-to-learn", "3", "--auto-reproduce", "false",
                       "--grasp-distance-m", "0.10", "--watch-object-states", ""],
     }

@@ -6,11 +6,11 @@ import time
 
 import pytest
 
+from lfd import bus_stats
+from lfd.bus_stats import BusStats, StreamStats, format_table
 from protocol import codec
 from protocol.keys import Keys
 from protocol.messages import Header, TaskStatus
-from services import bus_stats
-from services.bus_stats import BusStats, StreamStats, format_table
 
 
 def test_steady_stream_rate_gaps_and_bandwidth() -> None:

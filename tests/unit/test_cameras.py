@@ -15,7 +15,7 @@ from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from sim_bridge import cameras  # noqa: E402
+from protocol import cameras  # noqa: E402
 from sim_bridge.sim import Simulator  # noqa: E402
 
 W, H = 640, 480

@@ -1,6 +1,6 @@
 """The one rule for ordering stamps from a clock that may restart."""
 
-from services.clock import CLOCK_RESET_NS, stamp_order
+from services.runtime.clock import CLOCK_RESET_NS, stamp_order
 
 
 def test_newer_stale_and_reset() -> None:

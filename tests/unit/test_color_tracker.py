@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
+from protocol.cameras import Intrinsics, matrix_to_quat, project
 from services.perception.color_tracker import (
     COLOR_PRESETS,
     ColorSpec,
@@ -17,7 +18,6 @@ from services.perception.color_tracker import (
     top_height,
     track,
 )
-from sim_bridge.cameras import Intrinsics, matrix_to_quat, project
 from sim_bridge.sim import Simulator
 
 W, H = 320, 240  # the head camera's default stream size

@@ -7,8 +7,8 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from services import config as cfg
 from services.runtime import BusConfig, NodeConfig
+from services.runtime import config as cfg
 
 
 @dataclass

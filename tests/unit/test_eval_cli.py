@@ -9,7 +9,7 @@ from tests.helpers import REPO
 
 
 def run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "services.cli", "eval", *args], cwd=REPO,
+    return subprocess.run([sys.executable, "-m", "lfd.cli", "eval", *args], cwd=REPO,
                           capture_output=True, text=True, timeout=60)
 
 
@@ -27,8 +27,8 @@ def test_a_model_directory_without_a_model_is_refused(tmp_path) -> None:
 def test_pre_insert_error_is_in_bs_frame_and_a_half_turn_is_no_yaw_error() -> None:
     import math
 
+    from lfd.demo import pre_insert_error
     from protocol.messages import ObjectPose, SimTruth
-    from services.demo import pre_insert_error
 
     def quat(yaw: float) -> list[float]:
         return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from lfd.follow import MAPPED_NAMES, follow_metrics, format_summary
 from protocol.kinect import JOINT_INDEX, NOT_TRACKED, PUPPET_JOINTS, TRACKED
-from services.follow import MAPPED_NAMES, follow_metrics, format_summary
-from sim_bridge.kinect_csv import KinectRecording
+from protocol.kinect_csv import KinectRecording
 from sim_bridge.skeleton_replay import LEVEL_KINECT_TO_BASE, puppet_positions, puppet_state
 
 

@@ -224,7 +224,7 @@ def test_load_refuses_bad_files_naming_the_problem(tmp_path, doc: str, match: st
 def test_teach_refuses_to_replace_a_taught_library_unless_asked(tmp_path, capsys) -> None:
     """`lfd grasp teach` over an existing grasps.json: exit 2, the file untouched (nothing
     taught is lost); the refusal comes before any model is loaded or the arm moves."""
-    from services import cli
+    from lfd import cli
 
     lib = GraspLibrary()
     lib.add("brick_red", 0.01, 0.0, 0.0)

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from protocol.kinect import N_JOINTS
-from sim_bridge.kinect_csv import (
+from protocol.kinect_csv import (
     N_FIELDS,
     KinectCsvError,
     format_kinect_lines,

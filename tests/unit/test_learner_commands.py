@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from services.learner.commands import register
+from lfd.learner_commands import register
 from services.learner.gmm import GMMParams
 
 MAP_HEADER = ["t", "right_s0", "right_s1", "right_e0", "right_e1",

@@ -88,7 +88,7 @@ def test_replay_config_refuses_bad_fields(fields, field, tmp_path) -> None:
 
 
 def _lfd(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "lfd.cli", *args], capture_output=True,
                           text=True, timeout=60)
 
 

@@ -10,11 +10,11 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+from lfd.cli import main  # noqa: E402
 from protocol import baxter  # noqa: E402
 from protocol.arrays import NDArray  # noqa: E402
+from protocol.kinect_csv import parse_kinect_lines  # noqa: E402
 from protocol.messages import GripperCommand, JointCommand, PuppetState  # noqa: E402
-from services.cli import main  # noqa: E402
-from sim_bridge.kinect_csv import parse_kinect_lines  # noqa: E402
 from sim_bridge.node import (  # noqa: E402
     CommandRefused,
     SimBridgeConfig,

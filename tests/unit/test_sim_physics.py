@@ -16,8 +16,10 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from protocol import baxter  # noqa: E402
-from sim_bridge import cameras  # noqa: E402
+from protocol import (
+    baxter,  # noqa: E402
+    cameras,  # noqa: E402
+)
 from sim_bridge.sim import Simulator  # noqa: E402
 
 SEATED_DZ = 0.025  # A's centre above B's centre when seated: one 25 mm brick body

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from protocol.baxter import LOWER, UPPER, forward_kinematics
 from protocol.kinect import INFERRED, JOINT_INDEX, N_JOINTS, NOT_TRACKED, TRACKED
+from protocol.kinect_csv import read_kinect_csv, shared_data_dir
 from services.mapper.skeleton_map import (
     DEFAULT_W1,
     MapperConfig,
@@ -23,7 +24,6 @@ from services.mapper.skeleton_map import (
     map_frame,
 )
 from services.smoother.holt import smooth_recording
-from sim_bridge.kinect_csv import read_kinect_csv, shared_data_dir
 
 PI = math.pi
 J = JOINT_INDEX

@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 
+from lfd import mapper_commands as map_commands
+from lfd import smoother_commands as smooth_commands
 from protocol.baxter import LOWER, UPPER
 from protocol.kinect import JOINT_INDEX, N_JOINTS, TRACKED
-from services.mapper import commands as map_commands
-from services.smoother import commands as smooth_commands
-from sim_bridge.kinect_csv import read_kinect_csv, shared_data_dir, write_kinect_csv
+from protocol.kinect_csv import read_kinect_csv, shared_data_dir, write_kinect_csv
 
 J = JOINT_INDEX
 

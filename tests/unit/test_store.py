@@ -17,7 +17,8 @@ import pytest
 from protocol.arrays import NDArray
 from protocol.codec import encode
 from protocol.messages import Demonstration, SkillModel
-from services.learner.store import DemoStore, StoreError, atomic_write, validate_id
+from services.learner.store import DemoStore, StoreError, validate_id
+from services.runtime.files import atomic_write
 
 REPO = Path(__file__).resolve().parents[2]
 

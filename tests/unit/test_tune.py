@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from protocol.kinect import JOINT_INDEX, NOT_TRACKED, TRACKED
+from protocol.kinect_csv import read_kinect_csv, shared_data_dir
 from services.smoother.holt import HoltFilter, holt_series
 from services.smoother.tune import (
     DEFAULT_BOX,
@@ -19,7 +20,6 @@ from services.smoother.tune import (
     tune,
     tune_grid,
 )
-from sim_bridge.kinect_csv import read_kinect_csv, shared_data_dir
 
 
 def brute_force(y: np.ndarray, a: float, g: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from protocol.keys import SPEC_BY_NAME
-from services.registry import available_nodes, node_class
-from services.wiring import DOC, diff
+from services.runtime.registry import node_class, node_names
+from services.runtime.wiring import DOC, diff
 
 
 def test_wiring_document_matches_code() -> None:
@@ -14,13 +14,13 @@ def test_wiring_document_matches_code() -> None:
 
 
 def test_declared_ports_are_registered_keys() -> None:
-    for name in available_nodes():
+    for name in node_names():
         cls = node_class(name)
         for spec in (*cls.inputs, *cls.outputs):
             assert spec == "*" or spec in SPEC_BY_NAME, f"{name} declares unknown key {spec!r}"
 
 
 def test_only_the_executor_writes_commands() -> None:
-    writers = [n for n in available_nodes()
+    writers = [n for n in node_names()
                if {"cmd_joints", "cmd_gripper"} & set(node_class(n).outputs)]
     assert writers in ([], ["executor"]), writers

@@ -1,6 +1,6 @@
 """``lfd learn``, ``lfd regress`` and ``lfd metrics``: the learner's command-line verbs.
 
-``services/cli.py`` calls :func:`register` with its subparsers. Each verb's ``func``
+``lfd/cli.py`` calls :func:`register` with its subparsers. Each verb's ``func``
 takes the parsed arguments and returns an exit code: 0 on success, 2 on bad input
 (with one line on stderr naming the file and the reason, never a traceback).
 """

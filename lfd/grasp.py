@@ -31,9 +31,9 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     import numpy as np
 
+    from lfd.grasp_scan import PickResult
     from services.perception.grasps import GraspLibrary
     from services.perception.recogniser import Recogniser
-    from sim_bridge.grasp_scan import PickResult
     from sim_bridge.sim import Simulator
 
 DEFAULT_MODEL = "lfd-grasp-model"
@@ -49,7 +49,7 @@ def _progress(text: str) -> None:
 
 
 def _write_json(path: Path, doc: dict) -> None:
-    from services.learner.store import atomic_write
+    from services.runtime.files import atomic_write
 
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write(path, (json.dumps(doc, indent=1) + "\n").encode())
@@ -81,8 +81,8 @@ def _load_model(model: Path, need_grasps: bool) -> tuple[Recogniser, GraspLibrar
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    from lfd import grasp_scan as gs
     from services.perception import recogniser as rec
-    from sim_bridge import grasp_scan as gs
 
     if args.views < HOLD_OUT_EVERY:
         print(f"lfd grasp train: --views must be at least {HOLD_OUT_EVERY} (one in "
@@ -153,7 +153,7 @@ def _teach_all(seed: int, recogniser: Recogniser, library: GraspLibrary, taught:
                out: Path, video: str = "") -> None:
     """Scan the bench of layout ``seed`` and teach every brick found its grasps (appended to
     ``library``, and described in ``taught``)."""
-    from sim_bridge import grasp_scan as gs
+    from lfd import grasp_scan as gs
 
     cfg = gs.ScanConfig()
     with gs.new_sim(seed) as bare, _filmed(bare, video) as sim:
@@ -180,8 +180,8 @@ def _teach_all(seed: int, recogniser: Recogniser, library: GraspLibrary, taught:
 
 
 def cmd_teach(args: argparse.Namespace) -> int:
+    from lfd import grasp_scan as gs
     from services.perception.grasps import GraspLibrary
-    from sim_bridge import grasp_scan as gs
 
     model, out = Path(args.model), Path(args.out)
     existing = model / GRASPS_NAME
@@ -240,7 +240,7 @@ def pick_table(rows: Sequence[dict], classes: Sequence[str]) -> str:
 
 
 def cmd_pick(args: argparse.Namespace) -> int:
-    from sim_bridge import grasp_scan as gs
+    from lfd import grasp_scan as gs
     from sim_bridge.sim import SensorNoise
 
     if args.trials < 1:
@@ -309,7 +309,7 @@ def cmd_pick(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from services.argtypes import unit_float
+    from services.runtime.argtypes import unit_float
 
     p = sub.add_parser("grasp", help="grasp learning in simulation: train, teach, pick (thesis §3.3)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -21,7 +21,7 @@ puppet's trousers) and reports up to 3 blobs per colour (Baxter's arm is red too
 sequencer keeps the blob that is the person's block); the sequencer counts the hand as at
 the block within 10 cm instead of 8 (see :func:`sequencer_config`).
 
-``services/cli.py`` calls :func:`register` with its subparsers.
+``lfd/cli.py`` calls :func:`register` with its subparsers.
 """
 
 from __future__ import annotations
@@ -32,7 +32,6 @@ import contextlib
 import dataclasses
 import logging
 import math
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -42,6 +41,8 @@ import numpy as np
 
 from protocol.messages import SegmentEvent, TaskCommand, TaskStatus
 from services.runtime import DEFAULT_PORT, BusConfig, Node, NodeConfig, run_node
+from services.runtime.config import ConfigError
+from services.runtime.registry import node_class
 
 log = logging.getLogger("lfd.teach")
 
@@ -137,46 +138,18 @@ class TeachOperator(Node):
 # --------------------------------------------------------------------------- assembly
 
 
-MODULES = {
-    "sim_bridge": ("sim_bridge.node", "SimBridgeNode"),
-    "teacher": ("sim_bridge.teacher_node", "TeacherNode"),
-    "smoother": ("services.smoother.node", "SmootherNode"),
-    "mapper": ("services.mapper.node", "MapperNode"),
-    "executor": ("services.executor.node", "ExecutorNode"),
-    "perception": ("services.perception.node", "PerceptionNode"),
-    "sequencer": ("statemachine.node", "SequencerNode"),
-}
-
-
-class MissingNodeError(RuntimeError):
-    """A node this session needs is not built yet."""
-
-
-def node_class(name: str) -> type[Node]:
-    """The node class, or MissingNodeError naming the module that is not there."""
-    import importlib
-
-    module_name, cls_name = MODULES[name]
-    try:
-        module = importlib.import_module(module_name)
-    except ModuleNotFoundError as err:
-        if err.name and module_name.startswith(err.name):
-            raise MissingNodeError(f"{module_name} is not built yet") from None
-        raise
-    try:
-        return getattr(module, cls_name)
-    except AttributeError:
-        raise MissingNodeError(f"{module_name} has no {cls_name} yet") from None
+SESSION_NODES = ("sim_bridge", "teacher", "smoother", "mapper", "executor", "perception",
+                 "sequencer")  # what a teaching session runs, by registry name
 
 
 def make_config(cls: type[Node], **values: Any) -> NodeConfig:
-    """``cls.Config`` from the fields it has (others are left out with a warning, so a
-    renamed field in a node under construction does not stop the session)."""
+    """``cls.Config`` from ``values``; a field the config does not have is an error that
+    names it (a renamed field must not silently fall back to a default)."""
     known = {f.name for f in dataclasses.fields(cls.Config)}
     unknown = sorted(set(values) - known)
     if unknown:
-        log.warning("%s has no config fields %s; using its defaults", cls.__name__, unknown)
-    return cls.Config(**{k: v for k, v in values.items() if k in known})
+        raise ConfigError(f"{cls.__name__}.Config has no fields {unknown}")
+    return cls.Config(**values)
 
 
 @dataclass
@@ -212,7 +185,7 @@ def sequencer_config(opt: TeachOptions) -> NodeConfig:
 
 def build_nodes(opt: TeachOptions, bus: BusConfig) -> dict[str, Node]:
     """Every node of a teaching session (the operator aside), not yet running."""
-    cls = {name: node_class(name) for name in MODULES}
+    cls = {name: node_class(name) for name in SESSION_NODES}
     nodes: dict[str, Node] = {
         "sim_bridge": cls["sim_bridge"](make_config(
             cls["sim_bridge"], scene=opt.scene, seed=opt.seed, fast=opt.fast, speed=opt.speed,
@@ -312,11 +285,7 @@ def cmd_teach(args: argparse.Namespace) -> int:
     bus = BusConfig(port=args.port)
     print(f"lfd teach: {opt.demos} demonstrations, seed {opt.seed}, scene {opt.scene}, "
           f"bus tcp/127.0.0.1:{args.port}", flush=True)
-    try:
-        code, nodes = run_node(run_session(opt, bus, lambda s: print(s, flush=True)))
-    except MissingNodeError as err:
-        print(f"lfd teach: {err}", file=sys.stderr)
-        return 2
+    code, nodes = run_node(run_session(opt, bus, lambda s: print(s, flush=True)))
     ends = sum(e.event == "end" for e in getattr(nodes["operator"], "segments", []))
     print(tracking_summary(nodes), flush=True)
     print(f"lfd teach: {ends} of {opt.demos} demonstrations segmented", flush=True)

@@ -1,6 +1,6 @@
 """``lfd map``: skeleton-joint mapping of a Kinect CSV recording to Baxter arm angles.
 
-``services/cli.py`` calls :func:`register`; ``func`` returns the exit code (0 ok, 1 bad input
+``lfd/cli.py`` calls :func:`register`; ``func`` returns the exit code (0 ok, 1 bad input
 or I/O failure).
 """
 
@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lfd.smoother_commands import read_input
 from protocol.baxter import ARMS
-from services.argtypes import positive_float, unit_float
 from services.mapper.skeleton_map import (
     MAPPED_JOINTS,
     REASON_TEXT,
@@ -22,7 +22,7 @@ from services.mapper.skeleton_map import (
     Reason,
     map_batch,
 )
-from services.smoother.commands import read_input
+from services.runtime.argtypes import positive_float, unit_float
 from services.smoother.holt import DEFAULT_ALPHA, DEFAULT_GAMMA, DEFAULT_MAX_GAP, smooth_recording
 
 COLUMNS = ("t",) + tuple(f"{arm}_{j}" for arm in ARMS for j in MAPPED_JOINTS)

@@ -38,7 +38,13 @@ from services.runtime import (
     open_session,
     run_node,
 )
-from services.supervisor import ChildProcess, ChildSpec, exit_on_sigterm, run_command, stop_all
+from services.runtime.supervisor import (
+    ChildProcess,
+    ChildSpec,
+    exit_on_sigterm,
+    run_command,
+    stop_all,
+)
 
 SPARE_DEMOS = 2  # demonstrations the teacher gives beyond those asked for
 

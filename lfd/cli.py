@@ -15,23 +15,23 @@ from pathlib import Path
 
 from protocol import codec
 from protocol.keys import Keys
-from services import config as cfg
 from services.runtime import BusConfig, anchor_is_up, open_session, run_node
+from services.runtime import config as cfg
 
 log = logging.getLogger("lfd")
 
 # Modules that add their own subcommands through `register(subparsers)`.
 COMMAND_MODULES = (
-    "services.smoother.commands",
-    "services.mapper.commands",
-    "services.learner.commands",
-    "sim_bridge.commands",
-    "services.teach",
-    "services.demo",
-    "services.eval",
-    "services.wiring",
-    "services.grasp_commands",
-    "services.follow",
+    "lfd.smoother_commands",
+    "lfd.mapper_commands",
+    "lfd.learner_commands",
+    "lfd.sim_commands",
+    "lfd.teach",
+    "lfd.demo",
+    "lfd.eval",
+    "services.runtime.wiring",
+    "lfd.grasp",
+    "lfd.follow",
 )
 
 
@@ -102,10 +102,10 @@ def _setup_logging(verbose: bool) -> None:
 # --------------------------------------------------------------------------- run / up / router
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from services.registry import UnknownNodeError, available_nodes, node_class
+    from services.runtime.registry import UnknownNodeError, node_class, node_names
 
     if args.node == "list":
-        print("\n".join(available_nodes()))
+        print("\n".join(node_names()))
         return 0
     try:
         cls = node_class(args.node)
@@ -129,7 +129,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def manifest_specs(path: str, host: str) -> tuple[list, list[str]]:
     """The child specs and common bus flags for one host of a launch manifest."""
-    from services.supervisor import ChildSpec
+    from services.runtime.supervisor import ChildSpec
 
     doc = cfg.read_toml(path)
     hosts = doc.get("hosts", {})
@@ -154,8 +154,8 @@ def manifest_specs(path: str, host: str) -> tuple[list, list[str]]:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
-    from services.registry import available_nodes
-    from services.supervisor import ChildSpec, RestartPolicy, Supervisor
+    from services.runtime.registry import node_names
+    from services.runtime.supervisor import ChildSpec, RestartPolicy, Supervisor
 
     try:
         bus = bus_from_args(args)
@@ -166,7 +166,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             common += bus_args(args)
         else:
             names = [n for part in (args.nodes or []) for n in part.split(",") if n] or [
-                n for n in available_nodes() if n not in ("replay", "skeleton_replay", "recorder")]
+                n for n in node_names() if n not in ("replay", "skeleton_replay", "recorder")]
             specs, common = [ChildSpec(n) for n in names], bus_args(args)
         policy = RestartPolicy(max_restarts=args.max_restarts, hang_timeout_s=args.hang_timeout)
     except (cfg.ConfigError, ValueError) as err:
@@ -306,7 +306,7 @@ def cmd_describe(args: argparse.Namespace) -> int:
 def cmd_stats(args: argparse.Namespace) -> int:
     import queue
 
-    from services.bus_stats import BusStats, format_table
+    from lfd.bus_stats import BusStats, format_table
 
     try:
         stats = BusStats(args.window)
@@ -456,7 +456,7 @@ def cmd_nodes(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- record / replay
 
 def _run_node(node_kind: str, table: dict, args: argparse.Namespace) -> int:
-    from services.registry import node_class
+    from services.runtime.registry import node_class
 
     cls = node_class(node_kind)
     try:
@@ -654,14 +654,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", dest="router_config", required=True, help="JSON5 router config")
     p.set_defaults(func=cmd_router)
 
-    for module_name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as err:
-            if err.name and module_name.startswith(err.name):
-                continue  # that part of the system is not built yet
-            raise
-        module.register(sub)
+    for module_name in COMMAND_MODULES:  # an import error here names the module: none is skipped
+        importlib.import_module(module_name).register(sub)
     return parser
 
 

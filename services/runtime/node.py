@@ -25,352 +25,36 @@ import json
 import logging
 import os
 import resource
-import selectors
 import signal
 import socket
 import threading
 import time
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import zenoh
 
 from protocol import codec
-from protocol.keys import DEFAULT_ROBOT, Keys
-from protocol.messages import Header, Health, Message, NodeInfo
+from protocol.keys import Keys
+from protocol.messages import Health, Message, NodeInfo
+from services.runtime.gated_loop import GatedEventLoop
+from services.runtime.session import BusConfig, open_session
+from services.runtime.streams import (
+    MAX_CACHED_KEYS,
+    Counters,
+    Delivery,
+    FifoInbox,
+    Inbox,
+    LatestInbox,
+    Publisher,
+    delivery_for,
+)
 
 log = logging.getLogger("lfd")
 
-DEFAULT_PORT = 7447  # the embedded default: the first node listens here, the others connect
-
-
-@dataclass
-class BusConfig:
-    """How a node joins the Zenoh network."""
-
-    mode: str = "peer"  # peer | client | router
-    listen: list[str] = field(default_factory=list)  # endpoints to listen on; empty = embedded default
-    connect: list[str] = field(default_factory=list)  # endpoints to connect to (routers, peers)
-    multicast: bool = False  # multicast scouting: only for LANs, off by default
-    robot: str = DEFAULT_ROBOT  # the robot name in every key: lfd/{robot}/...
-    port: int = DEFAULT_PORT  # embedded default port on 127.0.0.1
-    user: str = ""  # user/password authentication towards a router with access control
-    password: str = ""
-    zenoh_config: str = ""  # a Zenoh JSON5 config file, applied before the fields above
-
-    def __post_init__(self) -> None:
-        if self.mode not in ("peer", "client", "router"):
-            raise ValueError(f"mode must be peer, client or router, got {self.mode!r}")
-        if not 0 < self.port < 65536:
-            raise ValueError(f"port {self.port} out of range")
-        if self.mode == "client" and not self.connect:
-            raise ValueError("client mode needs at least one connect endpoint")
-        if bool(self.user) != bool(self.password):
-            raise ValueError("user and password go together")
-        Keys(self.robot)  # validates the robot name
-
-
-def zenoh_config(bus: BusConfig, listen: list[str] | None = None,
-                 connect: list[str] | None = None) -> zenoh.Config:
-    """A zenoh.Config from a BusConfig (explicit endpoints, scouting off unless asked)."""
-    conf = zenoh.Config.from_file(bus.zenoh_config) if bus.zenoh_config else zenoh.Config()
-    conf.insert_json5("mode", json.dumps(bus.mode))
-    conf.insert_json5("scouting/multicast/enabled", json.dumps(bus.multicast))
-    if listen is not None:
-        conf.insert_json5("listen/endpoints", json.dumps(listen))
-    if connect is not None:
-        conf.insert_json5("connect/endpoints", json.dumps(connect))
-    if bus.user:
-        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(bus.user))
-        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(bus.password))
-    return conf
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nobody listens on right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def anchor_is_up(port: int, host: str = "127.0.0.1") -> bool:
-    """Whether something listens on the embedded-default port."""
-    with socket.socket() as s:
-        s.settimeout(0.2)
-        return s.connect_ex((host, port)) == 0
-
-
-def open_session(bus: BusConfig, *, take_anchor: bool = True) -> zenoh.Session:
-    """Open a session. With no endpoints configured (the embedded default), listen on
-    tcp/127.0.0.1:PORT if it is free, otherwise connect to whoever holds it.
-
-    Short-lived tools pass ``take_anchor=False``: they only connect (Zenoh keeps retrying
-    until a node comes up), since a tool that held the port and then exited would leave
-    the nodes without their meeting point.
-    """
-    if bus.listen or bus.connect or bus.mode != "peer":
-        return zenoh.open(zenoh_config(bus, bus.listen or None, bus.connect))
-    anchor = f"tcp/127.0.0.1:{bus.port}"
-    if take_anchor:
-        try:
-            return zenoh.open(zenoh_config(bus, [anchor], []))
-        except zenoh.ZError as err:
-            if "in use" not in str(err):
-                raise
-    return zenoh.open(zenoh_config(bus, ["tcp/127.0.0.1:0"], [anchor]))
-
-
-# --------------------------------------------------------------------------- the gated loop
-
-class _GatedSelector(selectors.DefaultSelector):  # type: ignore[misc,valid-type]
-    """The loop's selector: opens the gate while the loop sleeps, closes it on waking."""
-
-    def __init__(self, gate: threading.Lock) -> None:
-        super().__init__()
-        self._gate = gate
-
-    def select(self, timeout: float | None = None) -> list[Any]:
-        if timeout is not None and timeout <= 0:
-            return super().select(timeout)  # callbacks are ready: the loop is not idle
-        self._gate.release()
-        try:
-            return super().select(timeout)
-        finally:
-            self._gate.acquire()
-
-
-class GatedEventLoop(asyncio.SelectorEventLoop):
-    """An event loop another thread may borrow while it sleeps (``run_while_idle``).
-
-    The gate is held by the loop's thread except while it waits in ``select`` with
-    nothing ready to run, so whatever runs through ``run_while_idle`` never overlaps
-    a callback or a task step of this loop.
-    """
-
-    def __init__(self) -> None:
-        self.gate = threading.Lock()
-        self.gate.acquire()  # held until the loop first sleeps
-        super().__init__(selector=_GatedSelector(self.gate))
-
-    def run_while_idle(self, fn: Callable[..., None], *args: Any) -> bool:
-        """Run ``fn(*args)`` now, on the calling thread, if the loop is asleep; False (and
-        nothing run) if it is busy or in debug mode. ``fn`` sees this loop as the running
-        one, so it may set events and futures or create tasks; the loop is woken if it did."""
-        if self.get_debug():  # asyncio's debug mode refuses loop calls from other threads
-            return False
-        if not self.gate.acquire(blocking=False):
-            return False
-        # Private, but stable since 3.4: the loop's ready queue and timer heap tell
-        # whether fn scheduled anything; the loop sleeps on until woken if so.
-        ready, timers = len(self._ready), len(self._scheduled)  # type: ignore[attr-defined]
-        outer = asyncio.events._get_running_loop()  # the calling thread's own loop, if any
-        asyncio.events._set_running_loop(self)
-        try:
-            fn(*args)
-        finally:
-            asyncio.events._set_running_loop(outer)
-            if len(self._ready) != ready or len(self._scheduled) != timers:  # type: ignore[attr-defined]
-                self._write_to_self()  # type: ignore[attr-defined]
-            self.gate.release()
-        return True
-
-
-def run_node(main: Awaitable[Any]) -> Any:
-    """``asyncio.run`` on a :class:`GatedEventLoop`: how ``lfd`` runs nodes."""
-    with asyncio.Runner(loop_factory=GatedEventLoop) as runner:
-        return runner.run(main)  # type: ignore[arg-type]
-
-
-# --------------------------------------------------------------------------- inboxes
-
-Delivery = Literal["latest", "fifo"]
-
-
-class LatestInbox:
-    """Keeps only the newest message per key; ``get`` waits for one not yet taken."""
-
-    def __init__(self) -> None:
-        self._items: dict[str, Message] = {}
-        self._event = asyncio.Event()
-        self.overwritten = 0
-
-    def put(self, key: str, msg: Message) -> None:
-        if key in self._items:
-            self.overwritten += 1
-        self._items[key] = msg
-        self._event.set()
-
-    async def get(self) -> tuple[str, Message]:
-        while not self._items:
-            self._event.clear()
-            await self._event.wait()
-        key = next(iter(self._items))
-        return key, self._items.pop(key)
-
-
-class FifoInbox:
-    """Every message in arrival order. Bounded; overflow is counted, never silent."""
-
-    def __init__(self, maxsize: int = 10_000) -> None:
-        self._queue: asyncio.Queue[tuple[str, Message]] = asyncio.Queue(maxsize)
-        self.dropped = 0
-
-    def put(self, key: str, msg: Message) -> None:
-        try:
-            self._queue.put_nowait((key, msg))
-        except asyncio.QueueFull:
-            self.dropped += 1
-            log.error("FIFO inbox full on %s: dropped a message (%d so far)", key, self.dropped)
-
-    async def get(self) -> tuple[str, Message]:
-        return await self._queue.get()
-
-
-Inbox = LatestInbox | FifoInbox
-
-
-def delivery_for(keys: Keys, key_expr: str) -> Delivery:
-    """Latest-value for sensor and status keys, FIFO for everything else (and for
-    wildcards spanning several kinds, where losing nothing is the safe choice)."""
-    try:
-        spec, _ = keys.parse(key_expr.replace("**", "x").replace("*", "x"))
-    except LookupError:
-        return "fifo"
-    return "latest" if spec.kind in ("sensor", "status") else "fifo"
-
-
-# --------------------------------------------------------------------------- counters
-
-class Counters:
-    """Per-key message counts and decode errors, shared by Zenoh threads and the loop.
-
-    ``fold`` maps a key to the one it is counted under (``Keys.counted``: keys with an
-    open-ended parameter, such as one per demonstration, share their template's entry), so
-    the counts stay bounded however long the node runs and whatever keys arrive."""
-
-    def __init__(self, fold: Callable[[str], str] | None = None) -> None:
-        self._lock = threading.Lock()
-        self.msgs_in: dict[str, int] = {}
-        self.msgs_out: dict[str, int] = {}
-        self.decode_errors: dict[str, int] = {}
-        self.last_error = ""
-        self._logged_keys: set[str] = set()
-        self._fold = fold
-        self._fold_cache: dict[str, str] = {}  # fold's answers (parsing a key is slow), bounded
-
-    def counted(self, key: str) -> str:
-        """The key ``key`` is counted under."""
-        if self._fold is None:
-            return key
-        folded = self._fold_cache.get(key)
-        if folded is None:
-            folded = self._fold(key)
-            if len(self._fold_cache) < _MAX_CACHED_KEYS:
-                self._fold_cache[key] = folded
-        return folded
-
-    def incoming(self, key: str) -> None:
-        self.incoming_counted(self.counted(key))
-
-    def outgoing(self, key: str) -> None:
-        self.outgoing_counted(self.counted(key))
-
-    def incoming_counted(self, counted_key: str) -> None:
-        """``incoming`` for a key already folded (``counted``): a fixed key's fast path."""
-        with self._lock:
-            self.msgs_in[counted_key] = self.msgs_in.get(counted_key, 0) + 1
-
-    def outgoing_counted(self, counted_key: str) -> None:
-        with self._lock:
-            self.msgs_out[counted_key] = self.msgs_out.get(counted_key, 0) + 1
-
-    def bad_payload(self, key: str, reason: str) -> None:
-        """Count a rejected payload; log the first one per key (a flood must not flood logs)."""
-        key = self.counted(key)
-        with self._lock:
-            self.decode_errors[key] = self.decode_errors.get(key, 0) + 1
-            self.last_error = reason
-            first = key not in self._logged_keys
-            self._logged_keys.add(key)
-        if first:
-            log.warning("dropped bad payload (further ones on this key are only counted): %s",
-                        reason)
-
-    def snapshot(self) -> tuple[dict[str, int], dict[str, int], dict[str, int], str]:
-        with self._lock:
-            return (dict(self.msgs_in), dict(self.msgs_out), dict(self.decode_errors),
-                    self.last_error)
-
-
-# --------------------------------------------------------------------------- publishers
-
-# A publisher keeps its encode buffers up to this size (a depth frame is ~1.2 MB); a rare
-# bigger message (a demonstration, a model) gets a buffer that is dropped after the put.
-_KEEP_BUFFER_BYTES = 4 * 1024 * 1024
-
-
-class Publisher:
-    """A typed publisher: stamps the header (seq, source, time) and counts what it sends."""
-
-    def __init__(self, node: Node, key: str, msg_type: type[Message] | None,
-                 express: bool = False) -> None:
-        self.key = key
-        self.type = msg_type
-        self._node = node
-        self._seq = itertools.count(1)  # next() is atomic under the GIL: safe from any thread
-        # Encode buffers reused across puts: a large message is encoded into memory that is
-        # already allocated (and warm) instead of a fresh bytes object each time. A pool, not
-        # one buffer, because put may be called from several threads at once.
-        self._buffers: list[bytearray] = []
-        self._counted = node.counters.counted(key)
-        # Bound once: put runs per message, often on a CPU that has just woken up cold.
-        self._source = node.name
-        self._encode_into = codec.encoder().encode_into
-        self._count_out = node.counters.outgoing_counted
-        self._pub = node.session.declare_publisher(
-            key, express=express,
-            congestion_control=zenoh.CongestionControl.BLOCK if node.keys.parse(key)[0].kind
-            in ("command", "event") else zenoh.CongestionControl.DROP,
-        )
-        self._put = self._pub.put
-
-    @property
-    def matched(self) -> bool:
-        """Some subscriber is reachable (Zenoh's matching status): a put now is delivered."""
-        return bool(self._pub.matching_status.matching)
-
-    def put(self, msg: Message, *, restamp: bool = True) -> None:
-        """Publish; ``restamp=False`` keeps the header as it is (replay)."""
-        if self.type is not None and not isinstance(msg, self.type):
-            raise TypeError(f"{self.key} carries {self.type.__name__}, not {type(msg).__name__}")
-        if restamp:
-            h = msg.header
-            msg.header = Header(stamp_ns=h.stamp_ns or self._node.now_ns(),
-                                frame_id=h.frame_id, seq=next(self._seq), source=self._source)
-        buffers = self._buffers
-        try:
-            buf = buffers.pop()  # list.pop is atomic under the GIL
-        except IndexError:
-            buf = bytearray()
-        try:
-            self._encode_into(msg, buf)
-            # Zenoh copies the payload into its own buffer while converting the argument,
-            # before put releases the GIL, so buf is free again as soon as put returns.
-            self._put(buf)
-        finally:
-            if len(buf) <= _KEEP_BUFFER_BYTES:
-                buffers.append(buf)
-        self._count_out(self._counted)
-
-    def undeclare(self) -> None:
-        with contextlib.suppress(Exception):
-            self._pub.undeclare()
-
-
 # --------------------------------------------------------------------------- the node
 
-_MAX_CACHED_KEYS = 4096  # concrete keys whose message type a node remembers
 
 @dataclass
 class NodeConfig:
@@ -570,7 +254,7 @@ class Node:
         msg_type = self.keys.type_of(key)
         if msg_type is None:
             raise codec.DecodeError(key, "?", "", "key carries no message type")
-        if len(self._types) < _MAX_CACHED_KEYS:  # wildcards could match unboundedly many
+        if len(self._types) < MAX_CACHED_KEYS:  # wildcards could match unboundedly many
             self._types[key] = msg_type
         return msg_type
 

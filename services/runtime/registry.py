@@ -22,31 +22,23 @@ NODES: dict[str, str] = {
 
 
 class UnknownNodeError(LookupError):
-    pass
+    """No node is registered under that name."""
 
 
 def node_class(name: str) -> type[Node]:
-    """The Node subclass registered as ``name``; the error lists what exists."""
+    """The Node subclass registered as ``name``; the error lists what exists. A node whose
+    module fails to import raises that import error, naming the module: nothing is skipped."""
     target = NODES.get(name)
     if target is None:
         raise UnknownNodeError(f"unknown node {name!r}; nodes: {', '.join(sorted(NODES))}")
     module_name, _, cls_name = target.partition(":")
+    module = importlib.import_module(module_name)
     try:
-        module = importlib.import_module(module_name)
-    except ModuleNotFoundError as err:
-        if err.name and module_name.startswith(err.name):
-            raise UnknownNodeError(f"node {name!r} is not built yet ({module_name} missing)") from None
-        raise
-    return getattr(module, cls_name)
+        return getattr(module, cls_name)
+    except AttributeError:
+        raise ImportError(f"node {name!r}: {module_name} has no class {cls_name}") from None
 
 
-def available_nodes() -> list[str]:
-    """Names of the nodes whose module exists in this build."""
-    out = []
-    for name in NODES:
-        try:
-            node_class(name)
-        except UnknownNodeError:
-            continue
-        out.append(name)
-    return out
+def node_names() -> list[str]:
+    """Every registered node's name, in registration order."""
+    return list(NODES)

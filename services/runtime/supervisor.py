@@ -128,7 +128,7 @@ def silent_for(now: float, started: float, last_health: float | None,
 
 
 def run_command(spec: ChildSpec, common: list[str]) -> list[str]:
-    cmd = [sys.executable, "-m", "services.cli", "run", spec.node, *common, *spec.args]
+    cmd = [sys.executable, "-m", "lfd.cli", "run", spec.node, *common, *spec.args]
     if spec.name:
         cmd += ["--name", spec.name]
     return cmd

@@ -21,7 +21,7 @@ arm followed: per joint, the RMS difference between the measured angle and the t
 servos' delay). Results go to ``--out``: ``summary.json``, ``follow.png`` (target, command and
 measured angle of S0, S1, E0, E1 against time) and, with ``--video``, ``follow.mp4``.
 
-``services/cli.py`` calls :func:`register` with its subparsers.
+``lfd/cli.py`` calls :func:`register` with its subparsers.
 """
 
 from __future__ import annotations
@@ -248,7 +248,8 @@ class FollowOptions:
 
 def build_nodes(opt: FollowOptions, bus: BusConfig) -> dict[str, Node]:
     """The nodes of a follow session (the operator included), not yet running."""
-    from services.teach import make_config, node_class
+    from lfd.teach import make_config
+    from services.runtime.registry import node_class
     from sim_bridge.skeleton_replay import SkeletonReplayConfig, SkeletonReplayNode
 
     cls = {name: node_class(name) for name in ("sim_bridge", "smoother", "mapper", "executor")}
@@ -271,7 +272,7 @@ async def run_session(opt: FollowOptions, bus: BusConfig,
                       printer: Any = print) -> tuple[int, dict[str, Node], float | None]:
     """Play the recording once with the robot following; (exit code, nodes, the monotonic
     time the recording started playing, after the lead-in)."""
-    from services.teach import wait_running
+    from lfd.teach import wait_running
 
     nodes = build_nodes(opt, bus)
     tasks: dict[str, asyncio.Task[Any]] = {}
@@ -374,7 +375,7 @@ def cmd_follow(args: argparse.Namespace) -> int:
         print(f"lfd follow: {args.file}: no such file", file=sys.stderr)
         return 2
     # Read once before anything starts, so a file that cannot be played fails at once.
-    from sim_bridge.kinect_csv import read_kinect_csv
+    from protocol.kinect_csv import read_kinect_csv
     from sim_bridge.skeleton_replay import puppet_positions
 
     try:

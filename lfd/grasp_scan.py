@@ -39,7 +39,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must precede th
 import cv2  # noqa: E402
 import mujoco  # noqa: E402
 
-from protocol import baxter  # noqa: E402
+from protocol import (
+    baxter,  # noqa: E402
+    cameras,  # noqa: E402
+)
 from services.executor import ik, motions  # noqa: E402
 from services.perception import recogniser as rec  # noqa: E402
 from services.perception.grasps import (  # noqa: E402
@@ -49,7 +52,6 @@ from services.perception.grasps import (  # noqa: E402
     absolute_pose,
     fold_pi,
 )
-from sim_bridge import cameras  # noqa: E402
 from sim_bridge.sim import (  # noqa: E402
     GRIPPER_OPEN,
     MAX_ACCEL,

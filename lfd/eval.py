@@ -18,9 +18,9 @@ import sys
 import time
 from pathlib import Path
 
-from services.demo import Demo, DemoOptions, Watcher, run_port
+from lfd.demo import Demo, DemoOptions, Watcher, run_port
 from services.runtime import open_session
-from services.supervisor import exit_on_sigterm, stop_all
+from services.runtime.supervisor import exit_on_sigterm, stop_all
 
 
 class Eval(Demo):

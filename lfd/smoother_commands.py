@@ -1,6 +1,6 @@
 """``lfd smooth`` and ``lfd tune-smoother``: the Holt smoother and its tuner on Kinect CSV files.
 
-``services/cli.py`` calls :func:`register` with its subparsers; each command's ``func`` takes
+``lfd/cli.py`` calls :func:`register` with its subparsers; each command's ``func`` takes
 the parsed arguments and returns the exit code (0 ok, 1 bad input or I/O failure).
 """
 
@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from protocol.kinect import JOINT_INDEX, KINECT_JOINTS
-from services.argtypes import positive_float, unit_float
+from protocol.kinect_csv import KinectCsvError, KinectRecording, read_kinect_csv, write_kinect_csv
+from services.runtime.argtypes import positive_float, unit_float
 from services.smoother.holt import DEFAULT_ALPHA, DEFAULT_GAMMA, DEFAULT_MAX_GAP, smooth_recording
 from services.smoother.tune import (
     DEFAULT_BOX,
@@ -28,7 +29,6 @@ from services.smoother.tune import (
     prepare_series,
     tune,
 )
-from sim_bridge.kinect_csv import KinectCsvError, KinectRecording, read_kinect_csv, write_kinect_csv
 
 # Joints shown in the --plot heat maps when more are tuned (a figure row each).
 _PLOT_PRIORITY = ("HandRight", "HandLeft", "WristRight", "ElbowRight", "WristLeft", "ElbowLeft")

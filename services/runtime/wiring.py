@@ -12,15 +12,15 @@ import tomllib
 from pathlib import Path
 
 from protocol.keys import SPEC_BY_NAME
-from services.registry import available_nodes, node_class
+from services.runtime.registry import node_class, node_names
 
-DOC = Path(__file__).resolve().parents[1] / "deploy" / "wiring.toml"
+DOC = Path(__file__).resolve().parents[2] / "deploy" / "wiring.toml"
 
 
 def graph() -> dict[str, dict[str, list[list[str]]]]:
     """node -> {"inputs": [[key template, type], ...], "outputs": [...]} for every built node."""
     out: dict[str, dict[str, list[list[str]]]] = {}
-    for name in available_nodes():
+    for name in node_names():
         cls = node_class(name)
         entry = {}
         for side in ("inputs", "outputs"):
