@@ -241,7 +241,7 @@ def pick_table(rows: Sequence[dict], classes: Sequence[str]) -> str:
 
 def cmd_pick(args: argparse.Namespace) -> int:
     from lfd import grasp_scan as gs
-    from sim_bridge.sim import SensorNoise
+    from sim_bridge.sensors import SensorNoise
 
     if args.trials < 1:
         print("lfd grasp pick: --trials must be at least 1", file=sys.stderr)

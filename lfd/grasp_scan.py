@@ -52,13 +52,12 @@ from services.perception.grasps import (  # noqa: E402
     absolute_pose,
     fold_pi,
 )
+from sim_bridge.scene import Layout  # noqa: E402
+from sim_bridge.sensors import CameraInfo, SensorNoise  # noqa: E402
 from sim_bridge.sim import (  # noqa: E402
     GRIPPER_OPEN,
     MAX_ACCEL,
     STREAM_GAP_S,
-    CameraInfo,
-    Layout,
-    SensorNoise,
     Simulator,
 )
 

@@ -14,9 +14,9 @@ Cost. Everything the thread does between physics ticks slows the physics, so the
 streams (joint states, two endpoints, clock) and the truth are not built as validated
 ``msgspec`` structs (construction-time validation alone cost ~130 us per 10 ms tick, a
 quarter of the physics): they are encoded from plain dicts with the messages' field names
-(:class:`_RawOut`: one reused header dict, counts folded into the health counters when they
-are read rather than a lock per message; a byte template rewritten in place measured
-slower). Receivers validate on decode as always; ``tests/integration/test_sim_bridge_node.py``
+(:class:`~sim_bridge.fast_streams.RawOut`: one reused header dict, counts folded into the
+health counters when they are read rather than a lock per message; a byte template
+rewritten in place measured slower). Receivers validate on decode as always; ``tests/integration/test_sim_bridge_node.py``
 decodes every stream. What is left per tick, measured on the sim thread (cameras off): the
 endpoint maths (~8 us for both arms), the joint state (~2.5 us), the scripted motion when
 asked for (~4 us), and the Zenoh puts: ~1 us each with nobody subscribed, but with a
@@ -32,18 +32,14 @@ import asyncio
 import contextlib
 import math
 import queue
-import re
-import sys
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import msgspec
 import numpy as np
-import zenoh
 
 from protocol import baxter
 from protocol.messages import (
@@ -54,9 +50,17 @@ from protocol.messages import (
     JointCommand,
     PuppetState,
 )
-from services.runtime import BusConfig, Counters, Node, NodeConfig
-from sim_bridge.robot import PAD_GAP_OPEN, MujocoRobot, RobotInterface
-from sim_bridge.sim import LAYOUTS, STREAM_GAP_S
+from services.runtime import BusConfig, Node, NodeConfig
+from sim_bridge.commands import (
+    CommandRefused,
+    check_gripper_command,
+    check_joint_command,
+    puppet_points,
+)
+from sim_bridge.fast_streams import RawOut, StreamCounters, array_dict
+from sim_bridge.robot import MujocoRobot, RobotInterface
+from sim_bridge.scene import LAYOUTS
+from sim_bridge.sim import STREAM_GAP_S
 
 TICK_STEPS = 10  # physics steps per loop tick: the simulator's control chunk (10 ms)
 STEP_S = 0.001
@@ -125,141 +129,6 @@ class SimBridgeConfig(NodeConfig):
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.motion not in MOTIONS:
             raise ValueError(f"motion must be one of {MOTIONS}, got {self.motion!r}")
-
-
-# --------------------------------------------------------------------------- validation
-
-class CommandRefused(ValueError):
-    """A command the bridge will not execute: ``code`` for machines, the text for people,
-    ``hold`` the arm that stops because of it (None when the key names no arm)."""
-
-    def __init__(self, code: str, message: str, hold: str | None) -> None:
-        super().__init__(message)
-        self.code = code
-        self.hold = hold
-
-
-def _check_arm(kind: str, key_arm: str, msg_arm: str) -> str:
-    if key_arm not in baxter.ARMS:
-        raise CommandRefused("wrong_arm", f"{kind} on a key for arm {key_arm!r}: "
-                             f"Baxter's arms are {', '.join(baxter.ARMS)}", None)
-    if msg_arm != key_arm:
-        raise CommandRefused("wrong_arm", f"{kind} for arm {msg_arm!r} sent on the "
-                             f"{key_arm} arm's key", key_arm)
-    return key_arm
-
-
-def check_joint_command(key_arm: str, msg: JointCommand, tolerance: float = 1e-3) -> np.ndarray:
-    """The seven goal angles of a valid command, in ``baxter.arm_joint_names`` order; raises
-    :class:`CommandRefused` for a wrong arm, wrong joint names or goals beyond the limits
-    (by more than ``tolerance`` rad; within it they are clamped later). NaN and inf never
-    get here: such a payload does not decode. ``velocities`` are not used: the simulator
-    derives a streamed goal's velocity from successive commands."""
-    arm = _check_arm("JointCommand", key_arm, msg.arm)
-    want = baxter.arm_joint_names(arm)
-    if sorted(msg.names) != sorted(want):
-        unknown = [n for n in msg.names if n not in want]
-        missing = [n for n in want if n not in msg.names]
-        dup = sorted({n for n in msg.names if msg.names.count(n) > 1})
-        parts = [f"unknown {unknown}" if unknown else "", f"missing {missing}" if missing else "",
-                 f"repeated {dup}" if dup else ""]
-        raise CommandRefused("bad_joint_names", f"JointCommand for the {arm} arm needs exactly "
-                             f"{list(want)}: " + ", ".join(p for p in parts if p), arm)
-    given = msg.positions.numpy().astype(float)
-    q = given[[msg.names.index(n) for n in want]]
-    bad = (q < baxter.LOWER - tolerance) | (q > baxter.UPPER + tolerance)
-    if bad.any():
-        which = ", ".join(f"{want[i]}={q[i]:.4f} outside [{baxter.LOWER[i]:.4f}, "
-                          f"{baxter.UPPER[i]:.4f}]" for i in np.flatnonzero(bad))
-        raise CommandRefused("beyond_limits", f"JointCommand beyond the joint limits: {which}", arm)
-    return q
-
-
-def check_gripper_command(key_arm: str, msg: GripperCommand) -> tuple[str, str, float]:
-    """(arm, verb, opening) of a valid gripper command; an opening (pad gap, m) beyond
-    [0, fully open + 5 mm] is refused (within it, the fingers stop at their ends)."""
-    arm = _check_arm("GripperCommand", key_arm, msg.arm)
-    if msg.command == "position" and not 0.0 <= msg.position <= PAD_GAP_OPEN + 0.005:
-        raise CommandRefused("beyond_limits", f"gripper opening {msg.position:.4f} m outside "
-                             f"[0, {PAD_GAP_OPEN:.3f}] m", arm)
-    return arm, msg.command, float(msg.position)
-
-
-def puppet_points(msg: PuppetState) -> dict[str, np.ndarray]:
-    """Puppet points by ``Simulator.pose_puppet`` name; Kinect names (``HandLeft``) become
-    snake case (``hand_left``)."""
-    pts = msg.points.numpy()
-    return {re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", n).lower(): pts[i]
-            for i, n in enumerate(msg.names)}
-
-
-# --------------------------------------------------------------------------- plumbing
-
-class _Counters(Counters):
-    """Counters that also tell the node about every undecodable payload (to refuse commands),
-    and that add the sim thread's :class:`_RawOut` counts when read (so the 100 Hz streams
-    take no lock per message)."""
-
-    def __init__(self, on_bad: Any, fold: Callable[[str], str]) -> None:
-        super().__init__(fold)
-        self._on_bad = on_bad
-        self._raw: list[_RawOut] = []
-        self._folded: dict[str, int] = {}
-
-    def bad_payload(self, key: str, reason: str) -> None:
-        super().bad_payload(key, reason)
-        self._on_bad(key, reason)
-
-    def track(self, out: _RawOut) -> None:
-        """Count what ``out`` sends (its ``sent`` is only written by the sim thread)."""
-        self._raw.append(out)
-
-    def snapshot(self) -> tuple[dict[str, int], dict[str, int], dict[str, int], str]:
-        with self._lock:
-            for out in self._raw:
-                sent = out.sent  # one read: the sim thread may be incrementing it
-                new = sent - self._folded.get(out.key, 0)
-                if new:
-                    self.msgs_out[out.key] = self.msgs_out.get(out.key, 0) + new
-                    self._folded[out.key] = sent
-        return super().snapshot()
-
-
-_encode = msgspec.msgpack.Encoder().encode  # thread-safe (msgspec >= 0.16); sim thread only
-
-
-class _RawOut:
-    """A publisher for the sim thread's streams (see the module doc): encodes a dict with the
-    message's field names and fills the header like ``Publisher.put``. Counts in ``sent``
-    (read by :meth:`_Counters.snapshot`)."""
-
-    def __init__(self, node: SimBridgeNode, key: str, frame_id: str = "") -> None:
-        self.key = key
-        self.sent = 0
-        # One header dict, restamped per message: it is encoded before the next one.
-        self._header = {"stamp_ns": 0, "frame_id": frame_id, "seq": 0, "source": node.name}
-        self._pub = node.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
-        node.counters.track(self)
-
-    def put(self, body: dict[str, Any], stamp_ns: int) -> None:
-        h = self._header
-        h["stamp_ns"] = stamp_ns
-        h["seq"] = seq = self.sent + 1
-        body["header"] = h
-        self._pub.put(_encode(body))
-        self.sent = seq
-
-    def undeclare(self) -> None:
-        with contextlib.suppress(Exception):
-            self._pub.undeclare()
-
-
-def _array(a: np.ndarray) -> dict[str, Any]:
-    """A float64 vector as an NDArray dict (little-endian: checked at import)."""
-    return {"data": a.tobytes(), "shape": [a.shape[0]], "dtype": "<f8"}
-
-
-assert sys.byteorder == "little", "the bridge's fast encoders assume a little-endian host"
 
 
 @dataclass
@@ -356,7 +225,7 @@ class SimBridgeNode(Node):
 
     def __init__(self, config: SimBridgeConfig | None = None, bus: BusConfig | None = None) -> None:
         super().__init__(config, bus)
-        self.counters = _Counters(self._bad_payload_seen, self.keys.counted)
+        self.counters = StreamCounters(self._bad_payload_seen, self.keys.counted)
         self._commands: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
         self._halt = threading.Event()
         self._ready = threading.Event()
@@ -364,7 +233,7 @@ class SimBridgeNode(Node):
         self._error: BaseException | None = None
         self._sim_ns = 0
         self._fault_last: dict[tuple[str, str], float] = {}
-        self._raw: list[_RawOut] = []
+        self._raw: list[RawOut] = []
         self.robot: RobotInterface | None = None
         # Filled by the simulation thread; read by tests, logs and the benchmark.
         # cpu_s: the whole process (Zenoh's I/O threads too); thread_cpu_s: the sim thread.
@@ -392,7 +261,7 @@ class SimBridgeNode(Node):
             self._cam_out[cam, "rgb"] = self.publisher(k.camera(cam, "rgb"))
         if c.head_rate_hz and c.head_depth:
             self._cam_out[HEAD_CAMERA, "depth"] = self.publisher(k.camera(HEAD_CAMERA, "depth"))
-        self._truth_out: _RawOut | None = None  # declared with the other sim-thread streams
+        self._truth_out: RawOut | None = None  # declared with the other sim-thread streams
         self._thread = threading.Thread(target=self._sim_thread, name=f"{self.name}-sim", daemon=True)
         self._thread.start()
         await asyncio.to_thread(self._ready.wait, 60.0)
@@ -403,12 +272,12 @@ class SimBridgeNode(Node):
         """The 100 Hz outputs and the truth (called once the robot has told its joint names)."""
         k, c = self.keys, self.config
         self._names = msgspec.Raw(msgspec.msgpack.encode(list(joint_names)))  # encoded once
-        self._js_out = _RawOut(self, k.joint_states)
-        self._ep_out = {arm: _RawOut(self, k.endpoint(arm), "base") for arm in baxter.ARMS}
-        self._clock_out = _RawOut(self, k.clock)
+        self._js_out = RawOut(self, k.joint_states)
+        self._ep_out = {arm: RawOut(self, k.endpoint(arm), "base") for arm in baxter.ARMS}
+        self._clock_out = RawOut(self, k.clock)
         self._raw += [self._js_out, self._clock_out, *self._ep_out.values()]
         if c.publish_truth and c.truth_rate_hz:
-            self._truth_out = _RawOut(self, k.truth, "base")
+            self._truth_out = RawOut(self, k.truth, "base")
             self._raw.append(self._truth_out)
 
     async def main(self) -> int:
@@ -680,8 +549,8 @@ class SimBridgeNode(Node):
     # ------------------------------------------------------------------ publishing (sim thread)
     def _publish_state(self, robot: MujocoRobot, t_ns: int) -> None:
         js = robot.read_joints()
-        self._js_out.put({"names": self._names, "position": _array(js.positions),
-                          "velocity": _array(js.velocities), "effort": _array(js.efforts)}, t_ns)
+        self._js_out.put({"names": self._names, "position": array_dict(js.positions),
+                          "velocity": array_dict(js.velocities), "effort": array_dict(js.efforts)}, t_ns)
         for arm, ep in robot.read_endpoints().items():
             self._ep_out[arm].put({
                 "arm": arm, "position": ep.position, "orientation": ep.quaternion,

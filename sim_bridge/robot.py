@@ -178,7 +178,7 @@ class MujocoRobot(RobotInterface):
                  sensor_noise: bool = False) -> None:
         self.scene = scene
         self.seed = seed
-        self.layout = layout  # sim_bridge.sim.LAYOUTS: where reset() may put the blocks
+        self.layout = layout  # sim_bridge.scene.LAYOUTS: where reset() may put the blocks
         self.sensor_noise = sensor_noise  # sim.SensorNoise on cameras, joint angles and wrist F/T
         self.sim: Simulator | None = None
 
@@ -186,7 +186,9 @@ class MujocoRobot(RobotInterface):
     def connect(self) -> None:
         if self.sim is not None:
             return
-        from sim_bridge.sim import SensorNoise, Simulator, named_layout
+        from sim_bridge.scene import named_layout
+        from sim_bridge.sensors import SensorNoise
+        from sim_bridge.sim import Simulator
 
         self.sim = sim = Simulator(self.scene, seed=self.seed)
         if self.layout != "default":

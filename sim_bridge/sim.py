@@ -19,6 +19,10 @@ the table reads +z in the base frame), gravity-compensated and tared; see
 
 Cameras: :meth:`Simulator.render` gives RGB and metric depth; :meth:`Simulator.camera_info`
 the intrinsics and the optical-frame pose (x right, y down, z forward) in the base frame.
+
+The sensors themselves (wrist F/T, cameras, their noise) are :mod:`sim_bridge.sensors`; the
+scenes, the object layouts and the ground-truth :func:`~sim_bridge.scene.seated` are
+:mod:`sim_bridge.scene`.
 """
 
 from __future__ import annotations
@@ -26,8 +30,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -39,13 +42,18 @@ from protocol import (
     baxter,  # noqa: E402
     cameras,  # noqa: E402
 )
+from sim_bridge.objects import Pose, SceneObjects  # noqa: E402
+from sim_bridge.scene import Layout, default_layout, resolve_scene  # noqa: E402
+from sim_bridge.sensors import (  # noqa: E402
+    CameraInfo,
+    Offscreen,
+    SensorNoise,
+    Wrench,
+    WristSensors,
+    as_slice,
+    image_noise,
+)
 
-MODELS_DIR = Path(__file__).resolve().parent / "models"
-SCENES: dict[str, str] = {
-    "assembly": "scene_assembly.xml",
-    "teach": "scene_teach.xml",
-    "grasp": "scene_grasp.xml",
-}
 TIMESTEP = 0.001  # s; the scenes are written for a 1 kHz physics step
 CONTROL_CHUNK = 10  # physics steps per rate-limiter update (10 ms)
 # Joint target acceleration bound (rad/s^2), per joint suffix: the servo then tracks a
@@ -66,21 +74,6 @@ _WARNING_NAMES = {int(w): name.removeprefix("mjWARN_").lower()
 
 
 @dataclass(frozen=True)
-class Pose:
-    """A pose in the base frame: position (m) and unit quaternion (w, x, y, z)."""
-
-    position: np.ndarray
-    quaternion: np.ndarray
-
-    def matrix(self) -> np.ndarray:
-        """As a 4x4 homogeneous transform."""
-        t = np.eye(4)
-        t[:3, :3] = cameras.quat_to_matrix(self.quaternion)
-        t[:3, 3] = self.position
-        return t
-
-
-@dataclass(frozen=True)
 class JointStateSample:
     """Names, positions (rad or m), velocities and efforts (N m or N) of the arm joints
     (``right_s0 … right_w2``, ``left_s0 … left_w2``) followed by the four finger joints."""
@@ -91,182 +84,19 @@ class JointStateSample:
     efforts: np.ndarray
 
 
-@dataclass(frozen=True)
-class Wrench:
-    """Force (N) and torque (N m) the environment exerts on the gripper, about the hand-frame
-    origin (the sensor site), expressed in ``frame`` ("hand" or "base")."""
-
-    force: np.ndarray
-    torque: np.ndarray
-    frame: str
-
-
-@dataclass(frozen=True)
-class CameraInfo:
-    """Intrinsics of one rendered image size plus the camera pose in the base frame.
-
-    The pose is that of the **optical frame**: x right, y down, z forward (OpenCV/ROS
-    convention), so :func:`protocol.cameras.project` applies directly."""
-
-    name: str
-    intrinsics: cameras.Intrinsics
-    position: np.ndarray
-    quaternion: np.ndarray
-    frame: str = "base"
-    convention: str = "optical: x right, y down, z forward"
-
-    @property
-    def fx(self) -> float:
-        return self.intrinsics.fx
-
-    @property
-    def fy(self) -> float:
-        return self.intrinsics.fy
-
-    @property
-    def cx(self) -> float:
-        return self.intrinsics.cx
-
-    @property
-    def cy(self) -> float:
-        return self.intrinsics.cy
-
-
-@dataclass
-class Layout:
-    """Where ``reset`` may put the free objects: per body, base-frame ranges of x, y (m) and
-    yaw (rad); objects keep ``min_separation`` between centres. Heights are kept."""
-
-    ranges: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[float, float]]] = field(
-        default_factory=dict)
-    min_separation: float = 0.12
-
-
-def default_layout(scene_objects: Sequence[str]) -> Layout:
-    """Sensible defaults: on the table in front of the right arm, within its reach with the
-    gripper pointing down (A nearer the middle, B further right), and inside the head
-    camera's view (which starts about 0.57 m in front of the torso)."""
-    known = {
-        "block_a": ((0.58, 0.72), (-0.30, -0.10), (-0.4, 0.4)),
-        "block_b": ((0.58, 0.72), (-0.46, -0.28), (-0.4, 0.4)),
-        "brick_red": ((0.58, 0.72), (-0.40, -0.25), (-0.5, 0.5)),
-        "brick_yellow": ((0.58, 0.72), (-0.20, -0.05), (-0.5, 0.5)),
-        "brick_red_blue": ((0.58, 0.72), (0.0, 0.15), (-0.5, 0.5)),
-    }
-    return Layout({n: known[n] for n in scene_objects if n in known}, 0.12)
-
-
-# `lfd eval`'s trials (issue 6): A within +/-25 cm and B within +/-10 cm of their nominal
-# places (A at x 0.68, y -0.20; B at x 0.67, y -0.37), yaws within +/-15 degrees, cut to the
-# table the head camera sees whole (block centres at x >= 0.63 m: the view's edge is at
-# about 0.60 m on the table, and a block cut by it is located millimetres off) and the right
-# arm reaches pointing down at 38 cm above the table (x <= 0.76 m; at y = 0.05 m only to
-# x = 0.72 m, hence A's x range).
-_YAW15 = math.radians(15.0)
-EVAL_RANGES = {
-    "block_a": ((0.63, 0.72), (-0.45, 0.05), (-_YAW15, _YAW15)),
-    "block_b": ((0.63, 0.74), (-0.47, -0.27), (-_YAW15, _YAW15)),
-}
-LAYOUTS = ("default", "eval")
-
-
-def named_layout(name: str, scene_objects: Sequence[str]) -> Layout:
-    """``default`` (:func:`default_layout`) or ``eval`` (:data:`EVAL_RANGES`, the other
-    objects as by default)."""
-    if name not in LAYOUTS:
-        raise ValueError(f"layout must be one of {LAYOUTS}, got {name!r}")
-    layout = default_layout(scene_objects)
-    if name == "eval":
-        layout.ranges.update({n: r for n, r in EVAL_RANGES.items() if n in layout.ranges})
-    return layout
-
-
-@dataclass(frozen=True)
-class SensorNoise:
-    """Noise added to what the sensors report (off by default; `lfd eval` turns it on).
-    Depth follows the Kinect axial-noise model of Nguyen et al. (2012),
-    sigma(z) = depth_a + depth_b * (z - 0.4)^2 m; the rest is white."""
-
-    depth_a: float = 0.0012  # m
-    depth_b: float = 0.0019  # m per m^2
-    rgb_std: float = 2.0  # intensity levels (0-255)
-    force_std: float = 0.15  # N per axis of the wrist F/T sensor
-    torque_std: float = 0.005  # N m per axis
-    joint_std: float = 1e-4  # rad on the measured joint angles (encoder resolution order)
-
-
-class _Offscreen:
-    """One EGL context + MuJoCo render context for the whole model; every image size up to
-    the model's offscreen buffer renders into a viewport of it. RGB and depth come from the
-    same render pass."""
-
-    def __init__(self, model: mujoco.MjModel) -> None:
-        self.model = model
-        self.max_w = int(model.vis.global_.offwidth)
-        self.max_h = int(model.vis.global_.offheight)
-        self.gl = mujoco.GLContext(self.max_w, self.max_h)
-        self.gl.make_current()
-        self.ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
-        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self.ctx)
-        self.ctx.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR  # reversed Z: precise far away
-        self.scene = mujoco.MjvScene(model, maxgeom=2000)
-        self.option = mujoco.MjvOption()
-        self.camera = mujoco.MjvCamera()
-        self.camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
-        extent = float(model.stat.extent)
-        self.znear = float(model.vis.map.znear) * extent
-        self.zfar = float(model.vis.map.zfar) * extent
-
-    def render(self, data: mujoco.MjData, cam_id: int, width: int, height: int,
-               depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
-        if not (0 < width <= self.max_w and 0 < height <= self.max_h):
-            raise ValueError(f"image {width}x{height} exceeds the offscreen buffer "
-                             f"{self.max_w}x{self.max_h} (visual/global offwidth/offheight)")
-        self.gl.make_current()
-        self.camera.fixedcamid = cam_id
-        mujoco.mjv_updateScene(self.model, data, self.option, None, self.camera,
-                               mujoco.mjtCatBit.mjCAT_ALL.value, self.scene)
-        rect = mujoco.MjrRect(0, 0, width, height)
-        mujoco.mjr_render(rect, self.scene, self.ctx)
-        rgb = np.empty((height, width, 3), dtype=np.uint8)
-        zbuf = np.empty((height, width), dtype=np.float32) if depth else None
-        mujoco.mjr_readPixels(rgb, zbuf, rect, self.ctx)
-        # OpenGL rows start at the bottom; images start at the top.
-        rgb = np.ascontiguousarray(rgb[::-1])
-        if zbuf is None:
-            return rgb, None
-        return rgb, cameras.depth_from_reversed_z(zbuf[::-1], self.znear, self.zfar)
-
-    def close(self) -> None:
-        if self.ctx is not None:
-            self.gl.make_current()
-            self.ctx.free()
-            self.ctx = None
-            self.gl.free()
-
-
-def _resolve_scene(scene: str | os.PathLike[str]) -> Path:
-    if isinstance(scene, str) and scene in SCENES:
-        return MODELS_DIR / SCENES[scene]
-    path = Path(scene)
-    if not path.is_file():
-        raise FileNotFoundError(f"unknown scene {scene!r}: use one of {sorted(SCENES)} or an MJCF path")
-    return path
-
-
 class Simulator:
     """The MuJoCo Baxter. ``scene`` is "assembly", "teach", "grasp" or a path to an MJCF file
     that includes ``baxter.xml``. ``reset(seed)`` is called once on construction."""
 
     def __init__(self, scene: str | os.PathLike[str] = "assembly", seed: int = 0,
                  layout: Layout | None = None) -> None:
-        self.scene_path = _resolve_scene(scene)
+        self.scene_path = resolve_scene(scene)
         self.model = mujoco.MjModel.from_xml_path(str(self.scene_path))
         self.data = mujoco.MjData(self.model)
         m = self.model
         if abs(m.opt.timestep - TIMESTEP) > 1e-12:
             raise ValueError(f"{self.scene_path.name}: timestep {m.opt.timestep} s, expected {TIMESTEP}")
-        self._renderer: _Offscreen | None = None
+        self._renderer: Offscreen | None = None
 
         torso = m.body("torso").id
         self._torso_id = torso
@@ -287,10 +117,10 @@ class Simulator:
         self._ctrl_vel = np.array([m.actuator(f"{n}_vel").id for n in names])
         self._ctrl_ff = np.array([m.actuator(f"{n}_ff").id for n in names])
         # The hot path writes each actuator group as one slice (baxter.xml groups them).
-        self._act_sl = _as_slice(self._act_adr)
-        self._pos_sl = _as_slice(self._ctrl_pos)
-        self._vel_sl = _as_slice(self._ctrl_vel)
-        self._ff_sl = _as_slice(self._ctrl_ff)
+        self._act_sl = as_slice(self._act_adr)
+        self._pos_sl = as_slice(self._ctrl_pos)
+        self._vel_sl = as_slice(self._ctrl_vel)
+        self._ff_sl = as_slice(self._ctrl_ff)
         # Cached views into MjData and the step size, for the hot path.
         self._act = self.data.act
         self._ctrl = self.data.ctrl
@@ -318,45 +148,15 @@ class Simulator:
                              for arm in baxter.ARMS}
         self.joint_names = tuple(names) + self.finger_names
 
-        self._hand_body = {arm: m.body(f"{arm}_hand").id for arm in baxter.ARMS}
         self._hand_site = {arm: m.site(f"{arm}_hand").id for arm in baxter.ARMS}
-        self._ft_site = {arm: m.site(f"{arm}_ft").id for arm in baxter.ARMS}
-        self._ft_force = {arm: m.sensor(f"{arm}_ft_force") for arm in baxter.ARMS}
-        self._ft_torque = {arm: m.sensor(f"{arm}_ft_torque") for arm in baxter.ARMS}
-        self._ft_adr = {arm: (int(m.sensor_adr[self._ft_force[arm].id]),
-                              int(m.sensor_adr[self._ft_torque[arm].id])) for arm in baxter.ARMS}
-        # Every wrist F/T value (force and torque, both arms) as one index array: the
-        # sensors report their mean over each control chunk (see step()).
-        ft_idx = np.concatenate([np.arange(a, a + 3) for pair in self._ft_adr.values()
-                                 for a in pair])
-        self._ft_idx = _as_slice(np.sort(ft_idx))  # a slice (a view, no copies) in our models
-        self._ft_sum = np.zeros(ft_idx.size)
-        # Where MuJoCo keeps each wrist sensor's last samples (the model asks for a chunk's
-        # worth, nsample): per sensor [time cursor, sample cursor, n times, n x 3 values].
-        # One index array picks all values, ordered like _ft_idx, as (sensor, sample, axis).
-        ft_ids = sorted((s.id for arm in baxter.ARMS
-                         for s in (self._ft_force[arm], self._ft_torque[arm])),
-                        key=lambda i: int(m.sensor_adr[i]))
-        n_hist = {int(m.sensor_history[i][0]) for i in ft_ids}
-        self._ft_hist_n = n_hist.pop() if len(n_hist) == 1 else 0  # 0: no usable history
-        self._ft_mean_views: tuple[np.ndarray, np.ndarray] | None = None
-        if self._ft_hist_n:
-            n = self._ft_hist_n
-            self._ft_hist_idx = np.stack([
-                int(m.sensor_historyadr[i]) + 2 + n + np.arange(3 * n).reshape(n, 3)
-                for i in ft_ids])
-            self._ft_mean_views = self._history_views()
-        self._tare = {arm: np.zeros(6) for arm in baxter.ARMS}
+        self._wrist = WristSensors(m, self.data, self._r0)
         self.noise: SensorNoise | None = None  # set_sensor_noise() turns it on
         self._noise_rng = np.random.default_rng(seed)
 
         # Objects: bodies with a free joint (bricks) and mocap bodies (puppet, teacher bricks).
-        self.free_objects: dict[str, int] = {}
-        for j in range(m.njnt):
-            if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
-                self.free_objects[m.body(m.jnt_bodyid[j]).name] = int(m.jnt_qposadr[j])
-        self.mocap_bodies: dict[str, int] = {
-            m.body(b).name: int(m.body_mocapid[b]) for b in range(m.nbody) if m.body_mocapid[b] >= 0}
+        self.objects = SceneObjects(m, self.data, self._p0, self._r0, self._q0)
+        self.free_objects = self.objects.free_objects
+        self.mocap_bodies = self.objects.mocap_bodies
         self.layout = layout or default_layout(list(self.free_objects))
 
         self._goal = np.zeros(14)
@@ -406,26 +206,6 @@ class Simulator:
         """Simulated time in seconds since the last reset."""
         return float(self.data.time)
 
-    def _history_views(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """(samples, out): the wrist samples in MuJoCo's history as a (sensor, sample, axis)
-        view and the wrist readings in sensordata as a (sensor, axis) view, when the layout
-        allows views (the usual case: blocks of equal size, readings side by side), so a
-        chunk's mean is one reduction into place instead of a gather and copies."""
-        idx, d = self._ft_hist_idx, self.data
-        # Each sensor's samples are one contiguous block (built so in __init__); a view needs
-        # the blocks equally spaced and the readings to be a slice of sensordata.
-        first = idx[:, 0, 0]
-        gaps = np.diff(first)
-        if not isinstance(self._ft_idx, slice) or (gaps.size and not (gaps == gaps[0]).all()):
-            return None
-        stride = int(gaps[0]) if gaps.size else 0
-        hist = d.history[int(first[0]):int(idx.max()) + 1]
-        item = hist.itemsize
-        samples = np.lib.stride_tricks.as_strided(
-            hist, shape=idx.shape, strides=(stride * item, idx.shape[2] * item, item),
-            writeable=False)
-        return samples, d.sensordata[self._ft_idx].reshape(len(first), idx.shape[2])
-
     @property
     def timestep(self) -> float:
         return float(self.model.opt.timestep)
@@ -433,35 +213,14 @@ class Simulator:
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps of 1 ms. The joint-target rate limiter runs once per
         chunk of up to :data:`CONTROL_CHUNK` steps; MuJoCo integrates the targets between.
-
-        The wrist F/T sensors read the mean over each chunk, not its last step: a real
-        sensor's anti-aliasing filter does the same, and the 1 kHz contact chatter of a
-        stud sliding in its socket would otherwise reach the 100 Hz readings as
-        single-sample spikes of several newtons."""
-        m, d = self.model, self.data
-        idx, total = self._ft_idx, self._ft_sum
+        The wrist F/T sensors read the mean over each chunk, not its last step (see
+        :meth:`~sim_bridge.sensors.WristSensors.step_chunk`)."""
+        wrist = self._wrist
         while n > 0:
             k = min(n, CONTROL_CHUNK)
             if self._moving:
                 self._update_rates(k)
-            if k == 1:
-                mujoco.mj_step(m, d)
-            elif k == self._ft_hist_n:
-                # The usual chunk: MuJoCo steps it in one call and has kept the samples.
-                mujoco.mj_step(m, d, nstep=k)
-                views = self._ft_mean_views
-                if views is not None:
-                    samples, out = views
-                    np.add.reduce(samples, axis=1, out=out)
-                    out *= 1.0 / k
-                else:
-                    d.sensordata[idx] = d.history[self._ft_hist_idx].sum(axis=1).reshape(-1) * (1.0 / k)
-            else:
-                total[:] = 0.0
-                for _ in range(k):
-                    mujoco.mj_step(m, d)
-                    np.add(total, d.sensordata[idx], out=total)
-                d.sensordata[idx] = total * (1.0 / k)
+            wrist.step_chunk(k)
             n -= k
 
     def _update_rates(self, k: int) -> None:
@@ -678,26 +437,6 @@ class Simulator:
         r = cameras.quat_to_matrix(hand.quaternion)
         return Pose(hand.position + r[:, 2] * GRIPPER_TCP_OFFSET, hand.quaternion)
 
-    def _raw_wrench_hand(self, arm: str) -> np.ndarray:
-        """External wrench on the gripper in the hand frame, before taring.
-
-        MuJoCo's force/torque sensors report what the parent (W2 link) exerts on the hand
-        body's subtree, in the site frame. At rest that just carries the gripper's weight, so
-        the environment's wrench is  F_ext = -F_sensor - m g  and  T_ext = -T_sensor - c x m g,
-        with m and c the mass and centre of mass of the subtree below the sensor (gripper and
-        fingers, whatever their opening). This compensation holds in any orientation."""
-        m, d = self.model, self.data
-        fa, ta = self._ft_adr[arm]
-        f_s = d.sensordata[fa:fa + 3]
-        t_s = d.sensordata[ta:ta + 3]
-        sid, bid = self._ft_site[arm], self._hand_body[arm]
-        r = d.site_xmat[sid].reshape(3, 3)
-        weight = m.body_subtreemass[bid] * m.opt.gravity
-        lever = d.subtree_com[bid] - d.site_xpos[sid]
-        f_g = r.T @ weight
-        t_g = r.T @ np.cross(lever, weight)
-        return np.concatenate([-f_s - f_g, -t_s - t_g])
-
     def tare(self, arm: str | None = None) -> None:
         """Zero the wrist sensor(s) at the current reading (call with the gripper empty and the
         arm at rest). The analytic gravity compensation already removes the gripper's weight;
@@ -705,7 +444,7 @@ class Simulator:
         F/T sensor."""
         for a in (baxter.ARMS if arm is None else (arm,)):
             self._arm(a)
-            self._tare[a] = self._raw_wrench_hand(a)
+            self._wrist.tare(a)
 
     def wrist_wrench(self, arm: str, frame: str = "hand") -> Wrench:
         """Force (N) and torque (N m) the environment exerts on the gripper, measured by the
@@ -714,93 +453,26 @@ class Simulator:
         rotates both into the base frame: pressing the gripper down on the table reads
         +z force there."""
         self._arm(arm)
-        w = self._raw_wrench_hand(arm) - self._tare[arm]
-        if self.noise is not None:
-            n = self._noise_rng.standard_normal(6)
-            w = w + n * np.repeat([self.noise.force_std, self.noise.torque_std], 3)
-        if frame == "hand":
-            return Wrench(w[:3].copy(), w[3:].copy(), "hand")
-        if frame != "base":
-            raise ValueError(f"frame must be 'hand' or 'base', got {frame!r}")
-        d = self.data
-        _, r = self.world_to_base(np.zeros(3), d.site_xmat[self._ft_site[arm]].reshape(3, 3))
-        assert r is not None
-        return Wrench(r @ w[:3], r @ w[3:], "base")
+        return self._wrist.wrench(arm, frame, self.noise, self._noise_rng)
 
     def object_poses(self) -> dict[str, Pose]:
         """Ground-truth base-frame poses of the free objects (bricks) and the mocap bodies
         (puppet parts, the teacher's bricks)."""
-        d = self.data
-        p0, r0 = self._base_rt()
-        q_base_inv = cameras.matrix_to_quat(r0.T)
-        out: dict[str, Pose] = {}
-        for name, adr in self.free_objects.items():
-            out[name] = self._pose_from_world(d.qpos[adr:adr + 3], d.qpos[adr + 3:adr + 7], p0, r0, q_base_inv)
-        for name, mid in self.mocap_bodies.items():
-            out[name] = self._pose_from_world(d.mocap_pos[mid], d.mocap_quat[mid], p0, r0, q_base_inv)
-        return out
-
-    @staticmethod
-    def _pose_from_world(p: np.ndarray, q: np.ndarray, p0: np.ndarray, r0: np.ndarray,
-                         q_base_inv: np.ndarray) -> Pose:
-        quat = np.empty(4)
-        mujoco.mju_mulQuat(quat, q_base_inv, np.asarray(q, dtype=float))
-        return Pose(r0.T @ (np.asarray(p) - p0), quat / np.linalg.norm(quat))
+        return self.objects.poses()
 
     def set_object_pose(self, name: str, position: np.ndarray, quaternion: np.ndarray | None = None) -> None:
         """Teleport a free object (base frame) and zero its velocity (tests, scripted setups)."""
-        if name not in self.free_objects:
-            raise KeyError(f"no free object {name!r}; have {sorted(self.free_objects)}")
-        adr = self.free_objects[name]
-        p, _ = self.base_to_world(position)
-        self.data.qpos[adr:adr + 3] = p
-        if quaternion is not None:
-            self.data.qpos[adr + 3:adr + 7] = self._quat_to_world(quaternion)
-        dof = self.model.jnt_dofadr[self.model.body_jntadr[self.model.body(name).id]]
-        self.data.qvel[dof:dof + 6] = 0.0
-        mujoco.mj_forward(self.model, self.data)
-
-    def _quat_to_world(self, q_base: np.ndarray) -> np.ndarray:
-        out = np.empty(4)
-        mujoco.mju_mulQuat(out, self._q0, np.asarray(q_base, dtype=float) / np.linalg.norm(q_base))
-        return out
+        self.objects.set_pose(name, position, quaternion)
 
     def set_mocap(self, name: str, position: np.ndarray, quaternion: np.ndarray | None = None) -> None:
         """Pose a mocap body (puppet part, teacher brick) in the base frame. Takes effect in
         the next physics step (and the next render)."""
-        if name not in self.mocap_bodies:
-            raise KeyError(f"no mocap body {name!r}; have {sorted(self.mocap_bodies)}")
-        mid = self.mocap_bodies[name]
-        p, _ = self.base_to_world(position)
-        self.data.mocap_pos[mid] = p
-        if quaternion is not None:
-            self.data.mocap_quat[mid] = self._quat_to_world(quaternion)
+        self.objects.set_mocap(name, position, quaternion)
 
     def pose_puppet(self, points: Mapping[str, Sequence[float]]) -> None:
-        """Pose the teaching puppet from body points in the base frame. Keys (any subset):
-        head, neck, spine_shoulder, spine_base, shoulder_left/right, elbow_left/right,
-        hand_left/right (hip and feet are implied by spine_base). Spheres go to the points,
-        limb capsules between them."""
-        pts = {k: np.asarray(v, dtype=float) for k, v in points.items()}
-        for key in ("head", "shoulder_left", "shoulder_right", "elbow_left", "elbow_right",
-                    "hand_left", "hand_right"):
-            if key in pts and f"puppet_{key}" in self.mocap_bodies:
-                self.set_mocap(f"puppet_{key}", pts[key])
-        segments = {
-            "puppet_torso": ("spine_shoulder", "spine_base"),
-            "puppet_neck": ("head", "spine_shoulder"),
-            "puppet_upper_arm_left": ("shoulder_left", "elbow_left"),
-            "puppet_upper_arm_right": ("shoulder_right", "elbow_right"),
-            "puppet_forearm_left": ("elbow_left", "hand_left"),
-            "puppet_forearm_right": ("elbow_right", "hand_right"),
-        }
-        for body, (a, b) in segments.items():
-            if a in pts and b in pts and body in self.mocap_bodies:
-                self.set_mocap(body, (pts[a] + pts[b]) / 2, _quat_z_to(pts[b] - pts[a]))
-        if "spine_base" in pts and "puppet_legs" in self.mocap_bodies:
-            base = pts["spine_base"]
-            floor_z = self.world_to_base(np.zeros(3))[0][2]
-            self.set_mocap("puppet_legs", np.array([base[0], base[1], (base[2] + floor_z) / 2]))
+        """Pose the teaching puppet from body points in the base frame (see
+        :meth:`SceneObjects.pose_puppet`)."""
+        self.objects.pose_puppet(points)
 
     # ------------------------------------------------------------------ cameras
     def _camera_id(self, camera: str) -> int:
@@ -820,18 +492,11 @@ class Simulator:
         otherwise ``None`` for depth. Pixels beyond the far plane read as the far distance."""
         cid = self._camera_id(camera)
         if self._renderer is None:
-            self._renderer = _Offscreen(self.model)
+            self._renderer = Offscreen(self.model)
         rgb, z = self._renderer.render(self.data, cid, int(width), int(height), depth)
         if self.noise is None:
             return rgb, z
-        rng, nz = self._noise_rng, self.noise
-        if nz.rgb_std > 0:
-            noisy = rgb + rng.normal(0.0, nz.rgb_std, rgb.shape).astype(np.float32)
-            rgb = np.clip(noisy, 0, 255).astype(np.uint8)
-        if z is not None:
-            sigma = nz.depth_a + nz.depth_b * np.square(z - 0.4)
-            z = (z + sigma * rng.standard_normal(z.shape, dtype=np.float32)).astype(np.float32)
-        return rgb, z
+        return image_noise(rgb, z, self.noise, self._noise_rng)
 
     def noise_draw(self, n: int) -> np.ndarray:
         """``n`` standard normal samples from the sensor-noise generator (seeded with the
@@ -890,7 +555,7 @@ class Simulator:
             mujoco.mj_resetData(m, d)
         history = d.history.copy()  # sensor history as a reset at time 0 leaves it
         rng = np.random.default_rng(seed)
-        self._place_objects(rng, layout or self.layout)
+        self.objects.place(rng, layout or self.layout)
         for arm in baxter.ARMS:
             self.set_gripper(arm, "open")
         d.qpos[self._finger_q] = GRIPPER_OPEN
@@ -913,66 +578,3 @@ class Simulator:
         # Warnings raised while settling belong to the reset, not to the run.
         for w in range(len(d.warning)):
             d.warning[w].number = 0
-
-    def _place_objects(self, rng: np.random.Generator, layout: Layout) -> None:
-        """Draw every object's x, y, yaw from its range; a draw where two objects are
-        closer than ``min_separation`` is drawn again as a whole (placing them one by one
-        could leave no room for the last)."""
-        d = self.data
-        for name in layout.ranges:
-            if name not in self.free_objects:
-                raise KeyError(f"layout names {name!r}, not a free object of this scene")
-        items = list(layout.ranges.items())
-        for _ in range(1000):
-            draw = [(np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)]), rng.uniform(w0, w1))
-                    for _, ((x0, x1), (y0, y1), (w0, w1)) in items]
-            xys = [xy for xy, _ in draw]
-            if all(np.linalg.norm(a - b) >= layout.min_separation
-                   for i, a in enumerate(xys) for b in xys[i + 1:]):
-                break
-        else:
-            raise ValueError(f"could not place {', '.join(layout.ranges)} "
-                             f"{layout.min_separation} m apart within their ranges")
-        for (name, _), (xy, yaw) in zip(items, draw, strict=True):
-            adr = self.free_objects[name]
-            z_world = d.qpos[adr + 2]
-            p_base, _ = self.world_to_base(np.array([0.0, 0.0, z_world]))
-            p, _ = self.base_to_world(np.array([xy[0], xy[1], p_base[2]]))
-            d.qpos[adr:adr + 3] = p
-            d.qpos[adr + 3:adr + 7] = self._quat_to_world(np.array([math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]))
-
-
-def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
-    """A slice for contiguous ascending indices (fast views), else the index array itself."""
-    if len(idx) and np.all(np.diff(idx) == 1):
-        return slice(int(idx[0]), int(idx[-1]) + 1)
-    return idx
-
-
-def _quat_z_to(direction: np.ndarray) -> np.ndarray:
-    """Quaternion (w, x, y, z) turning +z onto ``direction`` (identity if it is ~zero)."""
-    n = np.linalg.norm(direction)
-    if n < 1e-9:
-        return np.array([1.0, 0.0, 0.0, 0.0])
-    a = direction / n
-    z = np.array([0.0, 0.0, 1.0])
-    c = float(np.dot(z, a))
-    if c < -1.0 + 1e-9:
-        return np.array([0.0, 1.0, 0.0, 0.0])
-    axis = np.cross(z, a)
-    q = np.array([1.0 + c, *axis])
-    return q / np.linalg.norm(q)
-
-
-SEATED_DZ = 0.025  # m: A's centre over B's centre when seated (one 25 mm brick body)
-SEATED_TOLERANCE = 0.002  # m: height and x-y tolerance of "seated" (studs have 1 mm clearance)
-
-
-def seated(a_position: Sequence[float], b_position: Sequence[float],
-           tolerance: float = SEATED_TOLERANCE) -> tuple[bool, float, float]:
-    """Whether A sits on B's studs: (seated, height of A over B minus the seated height,
-    x-y offset), all from ground-truth positions in one frame."""
-    a, b = np.asarray(a_position, dtype=float), np.asarray(b_position, dtype=float)
-    dz = float(a[2] - b[2] - SEATED_DZ)
-    dxy = float(np.linalg.norm(a[:2] - b[:2]))
-    return abs(dz) <= tolerance and dxy <= tolerance + 0.001, dz, dxy

@@ -1,4 +1,4 @@
-"""Teacher node: the synthetic teacher (sim_bridge/teacher.py) on the bus.
+"""Teacher node: the synthetic teacher (the sim_bridge/teacher package) on the bus.
 
 Publishes what a Kinect reports (``sensors/skeleton/raw``, frame "kinect", 30 Hz with the
 occasional dropped frame) and the person's true body and block (``sim/puppet``, base frame)

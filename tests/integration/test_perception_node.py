@@ -13,7 +13,8 @@ import pytest
 from protocol.messages import CameraFrame, Header, ObjectDetections
 from services.perception.node import PerceptionConfig, PerceptionNode
 from services.runtime import Node
-from sim_bridge.sim import CameraInfo, Simulator
+from sim_bridge.sensors import CameraInfo
+from sim_bridge.sim import Simulator
 from tests.helpers import running
 
 W, H = 320, 240

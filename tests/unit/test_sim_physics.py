@@ -349,7 +349,8 @@ def test_press_5mm_off_does_not_seat(axis: int) -> None:
 
 
 def test_eval_layout_keeps_the_issue_ranges_and_noise_is_seeded() -> None:
-    from sim_bridge.sim import EVAL_RANGES, SensorNoise, named_layout
+    from sim_bridge.scene import EVAL_RANGES, named_layout
+    from sim_bridge.sensors import SensorNoise
 
     sim = Simulator("assembly")
     sim.layout = named_layout("eval", list(sim.free_objects))
@@ -386,9 +387,9 @@ def test_wrist_readings_are_the_chunk_mean_from_mujoco_history() -> None:
     the strided views of the history (the models' layout) and through the gather that any
     other layout would take."""
     fast, gather, slow = Simulator("assembly"), Simulator("assembly"), Simulator("assembly")
-    assert fast._ft_hist_n == 10 and fast._ft_mean_views is not None
-    gather._ft_mean_views = None  # the index gather
-    slow._ft_hist_n = 0  # no history: the per-step loop
+    assert fast._wrist.hist_n == 10 and fast._wrist.mean_views is not None
+    gather._wrist.mean_views = None  # the index gather
+    slow._wrist.hist_n = 0  # no history: the per-step loop
     q = np.array([0.3, -0.6, 0.2, 1.2, 0.0, 0.9, 0.0])
     for sim in (fast, gather, slow):
         sim.set_joint_targets("right", q)

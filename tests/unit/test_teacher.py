@@ -343,7 +343,7 @@ def test_scene_constants_match_scene_teach() -> None:
 def test_a_looping_teacher_keeps_only_the_plans_around_the_current_demo(noisy) -> None:
     teacher, frames = noisy
     assert teacher.planned == 3
-    assert sorted(teacher._plans) == [1, 2]  # demo 0 was dropped once demo 2 began
+    assert teacher.planner.kept == [1, 2]  # demo 0 was dropped once demo 2 began
     table = teacher.plan(2).hand_table
     assert table is not None and table.base is None  # owns its (N, 3), no (N, 4, 4) behind it
     # A dropped plan is made again the same (it follows from the seed and the index).
