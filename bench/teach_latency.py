@@ -94,6 +94,7 @@ from protocol.messages import (  # noqa: E402
     SkeletonFrame,
 )
 from services.executor import ik  # noqa: E402
+from services.executor.node import ExecutorConfig  # noqa: E402
 from services.runtime import BusConfig, Node, free_port, open_session, zenoh_config  # noqa: E402
 from services.runtime.supervisor import ChildProcess, ChildSpec, run_command  # noqa: E402
 
@@ -109,6 +110,12 @@ PERIOD_RATIOS = np.array([1.0, math.sqrt(2.0), math.sqrt(3.0), math.sqrt(5.0)])
 MATCH_WINDOW_S = 0.5  # a command later than this after its frame is not matched to it
 TARGET_RATIO = 2.0  # pipeline p50 <= this x bare three-hop p50
 TARGET_P99_MS = 20.0
+# After the last target: the commands stop changing within this, and the deadman hold is
+# declared after deadman_s and within this of it (one command period, transport, load).
+# Asserted here, not in tests/integration/test_executor_node.py: they are wall-clock figures.
+TARGET_SETTLE_MS = 200.0
+TARGET_DEADMAN_OVER_MS = 200.0
+DEADMAN_MS = ExecutorConfig().deadman_s * 1e3
 TARGET_SMOOTHER_US = smoother_cost.TARGET_US
 SMOOTHER_CASE = "HoltFilter.update (all tracked)"
 # The e2e teaching test's bounds on the same tracking measure (tests/e2e/test_teach_pipeline.py).
@@ -289,6 +296,7 @@ class Rig:
             session.declare_subscriber(keys.executor_result, self._on_result),
         ]
         self.refollows = 0
+        self.t_drain_result = 0  # clocked mode: the deadman result after the last frame
         self.miss_reasons: dict[str, int] = {}  # event mode
         self.clocked_misses: dict[str, int] = {}
         self._state_stop: threading.Event | None = None
@@ -330,6 +338,9 @@ class Rig:
         if self.mode in ("event", "clocked") and msg.goal_id == f"bench-follow-{self.goals}":
             self.refollows += 1
             self.follow()
+        elif self.mode == "drain" and not self.t_drain_result:
+            self.t_drain_result = time.perf_counter_ns()
+        self.event.set()
 
     def _on_sink(self, sample: zenoh.Sample) -> None:
         self.t_sink = time.perf_counter_ns()
@@ -502,13 +513,15 @@ class Rig:
                 self.raw_pub.put(frame)
                 if i >= WARMUP:
                     sent.append((stamp, t0))
+            self.t_drain_result = 0
             self.mode = "drain"  # the deadman that follows the last frame is not renewed
-            time.sleep(0.3)  # the last frames' commands
+            self._wait(lambda: self.t_drain_result or None, 2.0)  # the last frames' commands, the hold
         finally:
             self.stop_states()
             self.mode = ""
         res: dict[str, list[float]] = {"e2e": [], "to_mapped": [], "ticks_waited": [],
-                                       "on_arrival": [], "with_state": []}
+                                       "on_arrival": [], "with_state": [], "settle_ms": [],
+                                       "deadman_ms": []}
         cmds = list(self.cmds)
         # The executor stamps a command with the joint state it went out on (robot time).
         state_stamp = np.array([st for st, _ in self.state_times], dtype=np.int64)
@@ -517,6 +530,7 @@ class Rig:
             return res, len(sent)
         t_cmd = np.array([c[0] for c in cmds])
         q_cmd = np.stack([c[2] for c in cmds])
+        self._hold_figures(res, t_cmd, q_cmd)
         missed = 0
         window = int(MATCH_WINDOW_S * 1e9)
         for stamp, t0 in sent:
@@ -547,6 +561,19 @@ class Rig:
             res["on_arrival" if on_arrival else "with_state"].append((t_c - t0) * 1e-6)
         return res, missed
 
+    def _hold_figures(self, res: dict[str, list[float]], t_cmd: np.ndarray,
+                      q_cmd: np.ndarray) -> None:
+        """After the last target arrived here: when the commands stopped changing (settle)
+        and when the deadman result came (the executor holds once targets are stale)."""
+        if not self.mapped:
+            return
+        t_last = max(t for t, _ in self.mapped.values())
+        changed = np.flatnonzero(np.any(np.abs(np.diff(q_cmd, axis=0)) > 1e-9, axis=1)) + 1
+        late = t_cmd[changed][t_cmd[changed] > t_last]
+        res["settle_ms"] = [((late[-1] if late.size else t_last) - t_last) * 1e-6]
+        if self.t_drain_result:
+            res["deadman_ms"] = [(self.t_drain_result - t_last) * 1e-6]
+
 
 # --------------------------------------------------------------------------- conditions
 
@@ -574,9 +601,11 @@ def condition(loaded: bool) -> Iterator[None]:
 
 def stats(values: list[float]) -> dict[str, float]:
     if not values:
-        return {"n": 0, "p50_ms": math.nan, "p99_ms": math.nan, "mean_ms": math.nan}
+        return {"n": 0, "p50_ms": math.nan, "p99_ms": math.nan, "mean_ms": math.nan,
+                "min_ms": math.nan, "max_ms": math.nan}
     return {"n": len(values), "p50_ms": float(np.percentile(values, 50)),
-            "p99_ms": float(np.percentile(values, 99)), "mean_ms": float(np.mean(values))}
+            "p99_ms": float(np.percentile(values, 99)), "mean_ms": float(np.mean(values)),
+            "min_ms": float(np.min(values)), "max_ms": float(np.max(values))}
 
 
 def smoother_us() -> dict[str, float]:
@@ -592,8 +621,8 @@ def smoother_us() -> dict[str, float]:
 def stage_cpu_us(motion: Motion, frames: int = 300, repeats: int = 5) -> dict[str, float]:
     """Median CPU us per frame of each node's own work on the critical path (decode, compute,
     encode; this process, no bus, no asyncio)."""
-    from services.executor.actions import ActionSettings
     from services.executor.safety import SafetyState, make_safe_command
+    from services.executor.settings import ActionSettings
     from services.mapper.skeleton_map import MapperConfig, map_frame
     from services.smoother.holt import HoltFilter
 
@@ -856,6 +885,25 @@ def verdict(ok: bool) -> str:
     return "ok" if ok else "MISSED"
 
 
+def hold_ok(r: dict[str, Any]) -> bool:
+    """The executor's hold after the last target, within its targets (every sample)."""
+    settle, deadman = r["clocked.settle_ms"], r["clocked.deadman_ms"]
+    return (settle["n"] > 0 and deadman["n"] > 0 and settle["max_ms"] < TARGET_SETTLE_MS
+            and deadman["min_ms"] >= DEADMAN_MS
+            and deadman["max_ms"] < DEADMAN_MS + TARGET_DEADMAN_OVER_MS)
+
+
+def hold_line(r: dict[str, Any]) -> str:
+    settle, deadman = r["clocked.settle_ms"], r["clocked.deadman_ms"]
+    over = deadman["p50_ms"] - DEADMAN_MS
+    return (f"after the last target: commands settled within max {settle['max_ms']:.0f} ms "
+            f"(target < {TARGET_SETTLE_MS:g}); deadman hold declared {deadman['min_ms']:.0f}-"
+            f"{deadman['max_ms']:.0f} ms after it (target {DEADMAN_MS:g} to "
+            f"{DEADMAN_MS + TARGET_DEADMAN_OVER_MS:g}; p50 {over:.1f} ms past the deadman, "
+            f"x{over / r['bare']['p50_ms']:.1f} of bare) over {deadman['n']} goals: "
+            f"{verdict(hold_ok(r))}")
+
+
 def report(rows: list[dict[str, Any]], tracking: dict[str, Any] | None) -> None:
     hdr = f"{'figure':<44} {'p50 ms':>8} {'p99 ms':>8} {'n':>5}  target"
     for r in rows:
@@ -890,6 +938,7 @@ def report(rows: list[dict[str, Any]], tracking: dict[str, Any] | None) -> None:
         for label, key, target in lines:
             s = r[key]
             print(f"{label:<44} {s['p50_ms']:8.3f} {s['p99_ms']:8.3f} {s['n']:5d}  {target}")
+        print(hold_line(r))
         share = r.get("clocked_first_command_share", math.nan)
         print(f"clocked: the first tick after the targets arrived carried them in "
               f"{share * 100:.0f}% of samples (else rate-limited or reordered)")
@@ -953,7 +1002,9 @@ def main() -> int:
         "rows": rows, "tracking": tracking, "n": args.n, "cpu_count": os.cpu_count(),
         "loadavg_start": load0, "loadavg_end": os.getloadavg(), **info,
         "targets": {"event_p50_ratio_vs_bare": TARGET_RATIO, "p99_ms": TARGET_P99_MS,
-                    "smoother_us": TARGET_SMOOTHER_US},
+                    "smoother_us": TARGET_SMOOTHER_US, "settle_ms": TARGET_SETTLE_MS,
+                    "deadman_ms": [DEADMAN_MS, DEADMAN_MS + TARGET_DEADMAN_OVER_MS]},
+        "hold_pass": {r["condition"]: hold_ok(r) for r in rows},
         "notes": "times in ms; bare = source->3 relays->sink (4 transfers); bare5 = the event "
                  "topology; bare5_loop = bare5 with relays handing off to asyncio; event = joint state released by the mapped output; clocked = "
                  "100 Hz joint states, executor ticks at 50 Hz"}, indent=1))

@@ -78,6 +78,7 @@ class Eval(Demo):
         with watcher.lock:
             watcher.force_log.clear()
             watcher.last_truth = None
+            watcher.transport = None
         ok, cause = self.reproduce(watcher, seed, layout="eval", sensor_noise="true")
         time.sleep(0.5)  # the released block settles; truth arrives
         self.evaluate(watcher)
@@ -89,6 +90,8 @@ class Eval(Demo):
                 "peak_force_n": self.summary.get("peak_force_n"),
                 "alignment_error_mm": self.summary.get("alignment_error_mm"),
                 "pre_insert": self.summary.get("pre_insert", {}),
+                "transport_path": self.summary.get("transport_path"),
+                "transport_reason": self.summary.get("transport_reason", ""),
                 "time_s": round(time.monotonic() - t0, 1), "cause": "" if ok and seated else cause}
 
     def success_rate(self) -> float:
@@ -104,8 +107,8 @@ class Eval(Demo):
         force = "-" if r["peak_force_n"] is None else f"{r['peak_force_n']:.1f}"
         align = "-" if r["alignment_error_mm"] is None else f"{r['alignment_error_mm']:.2f}"
         print(f"  seed {r['seed']:4d}  {'seated' if r['success'] else 'FAILED':7s} "
-              f"peak {force:>5s} N  align {align:>5s} mm  {r['time_s']:6.1f} s  {r['cause']}",
-              flush=True)
+              f"peak {force:>5s} N  align {align:>5s} mm  {r['time_s']:6.1f} s  "
+              f"transport {transport_text(r)}  {r['cause']}", flush=True)
 
     def print_table(self) -> None:
         n = len(self.results)
@@ -113,7 +116,7 @@ class Eval(Demo):
         forces = [r["peak_force_n"] for r in ok if r["peak_force_n"] is not None]
         # "before press": what alignment left (truth, B's frame): x, y (mm) and yaw (deg).
         print(f"\n{'seed':>6s} {'result':8s} {'peak N':>7s} {'align mm':>9s} "
-              f"{'before press x/y mm, yaw deg':>29s} {'time s':>7s}  cause")
+              f"{'before press x/y mm, yaw deg':>29s} {'time s':>7s} {'transport':9s}  cause")
         for r in self.results:
             force = "-" if r["peak_force_n"] is None else f"{r['peak_force_n']:.1f}"
             align = "-" if r["alignment_error_mm"] is None else f"{r['alignment_error_mm']:.2f}"
@@ -121,11 +124,25 @@ class Eval(Demo):
             before = (f"{pre['x_mm']:+6.2f} {pre['y_mm']:+6.2f} {pre['yaw_deg']:+6.2f}"
                       if pre else "-")
             print(f"{r['seed']:6d} {'seated' if r['success'] else 'failed':8s} {force:>7s} "
-                  f"{align:>9s} {before:>29s} {r['time_s']:7.1f}  {r['cause']}")
+                  f"{align:>9s} {before:>29s} {r['time_s']:7.1f} "
+                  f"{r.get('transport_path') or '-':9s}  {r['cause']}")
+        fallbacks = [r for r in self.results if r.get("transport_path") != "learned"]
+        if fallbacks:
+            print(f"\ntransport not on the learned trajectory in {len(fallbacks)}/{n}: "
+                  + "; ".join(f"seed {r['seed']}: {transport_text(r)}" for r in fallbacks))
         print(f"\nsuccess rate {len(ok)}/{n} = {self.success_rate():.0%}"
               + (f"; peak force in successful trials max {max(forces):.1f} N, "
                  f"mean {sum(forces) / len(forces):.1f} N" if forces else ""))
         print(f"results in {self.opt.out / 'results.json'}")
+
+
+def transport_text(r: dict) -> str:
+    """A trial's transport path and, for the fallback, why (e.g. "min_jerk (no learned
+    trajectory received)"); "-" when no transport ran."""
+    path = r.get("transport_path")
+    if not path:
+        return f"- ({r.get('transport_reason') or 'no transport result received'})"
+    return path if path == "learned" else f"{path} ({r.get('transport_reason', '')})"
 
 
 def cmd_eval(args: argparse.Namespace) -> int:

@@ -6,9 +6,10 @@
 - :func:`retarget`: a learned joint trajectory bent smoothly onto new end points;
 - :func:`transport_plan`: learned S0, S1, E0, E1 drive the carry, the wrist keeps the gripper
   pointing down (:func:`services.executor.ik.solve_wrist_down` at every step);
-- :class:`GuardedInsert`: the press-on loop, one small descent per update until the force
-  threshold (14 N in the thesis), with an abort force, a timeout and a travel limit;
+- :func:`mean_detection`: one block estimate from several frames' detections;
 - :func:`align_correction`: the last-centimetre correction from the perceived A-B offset.
+
+The guarded press and its search are in :mod:`services.executor.press`.
 
 Plans are returned as :class:`Plan` (``ok``/``reason`` plus time-stamped waypoints) rather
 than raised errors, so the executor can report a refusal as a task fault with its cause.
@@ -17,7 +18,7 @@ than raised errors, so the executor can report a refusal as a task fault with it
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -267,124 +268,7 @@ def transport_plan(arm: str, learned: np.ndarray, times: np.ndarray, q_after_gra
     return Plan(True, reason, t, q, points)
 
 
-# --------------------------------------------------------------------------- guarded insert
-
-InsertOutcome = Literal["descend", "seated", "force_limit", "timeout", "travel_limit", "fault"]
-
-
-@dataclass(frozen=True)
-class InsertConfig:
-    """The press-on guard (thesis Algorithm 1, lines 28-31: move down while F_p < F_0)."""
-
-    step: float = 0.001  # m the target descends per update
-    seat_force: float = 14.0  # N along the press axis that means "seated" (thesis F_0)
-    abort_force: float = 25.0  # N: above this something is jammed; stop at once
-    seat_samples: int = 1  # consecutive updates at >= seat_force needed (1: first one)
-    timeout: float = 10.0  # s from the start of the insert
-    max_travel: float = 0.03  # m: descending further than this below the start is a miss
-    max_lead: float = 0.01  # m: the target never runs further than this below the hand
-
-    def __post_init__(self) -> None:
-        for name in ("step", "seat_force", "abort_force", "timeout", "max_travel", "max_lead"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"InsertConfig.{name} must be a finite number > 0")
-        if self.abort_force <= self.seat_force:
-            raise ValueError("InsertConfig.abort_force must exceed seat_force")
-        if self.step > self.max_travel:
-            raise ValueError("InsertConfig.step must not exceed max_travel")
-        if self.seat_samples < 1:
-            raise ValueError("InsertConfig.seat_samples must be >= 1")
-
-
-@dataclass(frozen=True)
-class InsertDecision:
-    """One update's answer: command ``target_z``; ``outcome`` "descend" means keep going."""
-
-    outcome: InsertOutcome
-    target_z: float  # m, hand z to command next (on a terminal outcome: where to hold)
-    reason: str
-
-    @property
-    def terminal(self) -> bool:
-        return self.outcome != "descend"
-
-
-@dataclass(frozen=True)
-class GuardedInsert:
-    """Pure state of a guarded press: ``update`` returns the next state and a decision.
-
-    ``force`` is the measured force along the press axis, positive when pressing (the
-    reaction of B pushing back), e.g. minus the wrist force z for a gripper pointing down.
-    Checks in order: bad input -> fault; force >= abort_force -> force_limit;
-    force >= seat_force (for seat_samples updates) -> seated; past timeout -> timeout;
-    hand below start - max_travel -> travel_limit; else descend one step. Terminal outcomes
-    hold at the measured z (the press relaxes) and are sticky."""
-
-    config: InsertConfig
-    z_start: float
-    t_start: float
-    target_z: float
-    seat_count: int = 0
-    outcome: InsertOutcome = "descend"
-    final_z: float | None = None
-
-    @classmethod
-    def start(cls, z: float, t: float, config: InsertConfig | None = None) -> GuardedInsert:
-        if not (math.isfinite(z) and math.isfinite(t)):
-            raise ValueError("start z and t must be finite")
-        return cls(config or InsertConfig(), z, t, z)
-
-    def _end(self, outcome: InsertOutcome, z: float, reason: str,
-             ) -> tuple[GuardedInsert, InsertDecision]:
-        state = replace(self, outcome=outcome, final_z=z, target_z=z)
-        return state, InsertDecision(outcome, z, reason)
-
-    def update(self, z: float, force: float, t: float) -> tuple[GuardedInsert, InsertDecision]:
-        """Next state and decision for hand height ``z`` (m), ``force`` (N) at time ``t`` (s)."""
-        c = self.config
-        if self.outcome != "descend":
-            hold = self.final_z if self.final_z is not None else self.target_z
-            return self, InsertDecision(self.outcome, hold, "already finished")
-        if not (math.isfinite(z) and math.isfinite(force) and math.isfinite(t)):
-            # Cannot trust the measurement: stop descending, keep the last command.
-            return self._end("fault", self.target_z,
-                             f"fault: non-finite input (z={z}, force={force}, t={t})")
-        if force >= c.abort_force:
-            return self._end("force_limit", z, f"force_limit: {force:.1f} N >= "
-                                               f"{c.abort_force:.1f} N")
-        count = self.seat_count + 1 if force >= c.seat_force else 0
-        if count >= c.seat_samples:
-            return self._end("seated", z, f"seated: {force:.1f} N >= {c.seat_force:.1f} N "
-                                          f"after {self.z_start - z:.4f} m")
-        if t - self.t_start > c.timeout:
-            return self._end("timeout", z, f"timeout: {t - self.t_start:.2f} s > "
-                                           f"{c.timeout:.2f} s at {force:.1f} N")
-        floor = self.z_start - c.max_travel
-        if z <= floor + 1e-4:
-            return self._end("travel_limit", z, f"travel_limit: descended "
-                                                f"{self.z_start - z:.4f} m without seating")
-        target = max(self.target_z - c.step, z - c.max_lead, floor)
-        state = replace(self, target_z=target, seat_count=count)
-        return state, InsertDecision("descend", target, "")
-
-
-def contact_point(force: np.ndarray, torque: np.ndarray, plane_z: float,
-                  min_force: float = 1.0) -> np.ndarray | None:
-    """Where on the plane ``plane_z`` (m, along z from the sensor origin; negative below
-    it) a single contact force acts, in xy from the sensor origin, from a wrench measured
-    about that origin (torque = r x force). The lateral force counts too: a stud edge pushes
-    A sideways, and that force's moment about a sensor 7 cm above the contact is as large as
-    the press force's about the contact offset. None when the press force is below
-    ``min_force`` N (too little to tell) or the wrench is not finite."""
-    f = np.asarray(force, dtype=float)
-    t = np.asarray(torque, dtype=float)
-    if f.shape != (3,) or t.shape != (3,) or not (np.isfinite(f).all() and np.isfinite(t).all()):
-        return None
-    if abs(f[2]) < min_force:
-        return None
-    # tau_x = r_y f_z - r_z f_y ; tau_y = r_z f_x - r_x f_z
-    return np.array([(plane_z * f[0] - t[1]) / f[2], (t[0] + plane_z * f[1]) / f[2]])
+# --------------------------------------------------------------------------- perception
 
 
 def mean_detection(positions: np.ndarray, yaws: np.ndarray) -> tuple[np.ndarray, float]:
@@ -444,7 +328,7 @@ def align_correction(perceived_a_xy: np.ndarray, perceived_b_xy: np.ndarray,
 
 
 __all__ = [
-    "APPROACH_HEIGHT", "ARM4", "Correction", "GuardedInsert", "InsertConfig", "InsertDecision", "InsertOutcome",
-    "LINE_IK", "Plan", "TRANSPORT_IK", "WRIST", "align_correction", "cartesian_line", "contact_point", "mean_detection",
-    "min_jerk", "min_jerk_duration", "min_jerk_s", "retarget", "transport_plan",
+    "APPROACH_HEIGHT", "ARM4", "Correction", "LINE_IK", "Plan", "TRANSPORT_IK", "WRIST",
+    "align_correction", "cartesian_line", "mean_detection", "min_jerk", "min_jerk_duration",
+    "min_jerk_s", "retarget", "transport_plan",
 ]

@@ -2,7 +2,9 @@
 
 Goals arrive on ``executor/goal`` and run one at a time as a task the node owns (a new goal,
 ``stop`` or ``hold`` preempts the running one, which is answered "preempted"); every goal is
-answered on ``executor/result``. The actions themselves live in ``actions.py``; this file
+answered on ``executor/result``. The actions themselves live in ``goals.py`` and the
+modules it brings together (``actions.py`` the shared part, ``follow.py``, ``pick.py``,
+``place.py``, ``insert.py``; settings in ``settings.py``); this file
 only keeps the latest robot state and turns commands into messages. Every joint command
 passes ``safety.make_safe_command`` inside :class:`actions.RobotIO`.
 
@@ -38,14 +40,17 @@ from protocol.messages import (
     ObjectDetections,
     Trajectory,
 )
-from services.executor.actions import ActionResult, Actions, ActionSettings, RobotFault, RobotIO
+from services.executor.actions import ActionResult, RobotFault, RobotIO
+from services.executor.goals import Actions
+from services.executor.settings import ActionSettings
 from services.runtime import Node, NodeConfig
 from services.runtime.clock import stamp_order
 
 
 @dataclass
 class ExecutorConfig(NodeConfig, ActionSettings):
-    """Node fields plus every action setting (services/executor/actions.py ActionSettings)."""
+    """Node fields plus every action setting (services/executor/settings.py ActionSettings;
+    the press's own section ``insert``: services/executor/press.py PressSettings)."""
 
     wall_timeout_factor: float = 3.0  # backstop: a goal also ends after this x timeout_s of wall time
     target_clock: str = "auto"  # teach target age from: stamp, arrival, or auto (stamp if on the robot's clock)
@@ -304,12 +309,14 @@ class ExecutorNode(Node):
     def _answer(self, goal: ExecutorGoal, result: ActionResult) -> None:
         detail = {k: float(v) for k, v in result.detail.items() if math.isfinite(v)}
         msg = ExecutorResult(goal_id=goal.goal_id, action=goal.action, success=result.success,
-                             cause=result.cause, detail=detail)
+                             cause=result.cause, detail=detail, path=result.path,
+                             path_reason=result.path_reason)
         self.results.append(msg)
         del self.results[:-100]
         level = self.log.info if result.success else self.log.warning
-        level("%s %s: %s %s", goal.goal_id, goal.action,
-              "ok" if result.success else result.cause, detail)
+        level("%s %s: %s %s%s", goal.goal_id, goal.action,
+              "ok" if result.success else result.cause, detail,
+              f" (path {result.path}: {result.path_reason})" if result.path else "")
         self.result_pub.put(msg)
 
     async def teardown(self) -> None:

@@ -6,14 +6,14 @@ seated height the scene geometry gives) and the wrist force must stay <= thresho
 The simulator runs in its own process (``lfd run sim_bridge``), as deployed: free-running
 in-process, its thread and the executor's loop fight over one interpreter lock, and on a
 loaded 2-core machine that starves the executor of joint states for a second at a time.
-Without services/perception the detections come from sim/truth instead (said in the output).
+The detections come from perception, always: a missing perception node is an import error,
+not a quiet switch to ground truth.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import math
 import sys
 import tempfile
 import time
@@ -24,16 +24,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from protocol.messages import ExecutorGoal, Header, ObjectDetection, ObjectDetections, SimTruth
+from protocol.messages import ExecutorGoal, SimTruth
 from services.executor.node import ExecutorConfig, ExecutorNode
+from services.perception.node import PerceptionNode
 from services.runtime import BusConfig, Node
-from sim_bridge.sim import MODELS_DIR, SCENES
+from sim_bridge.scene import MODELS_DIR, SCENES
 from tests.helpers import REPO, running
-
-try:
-    from services.perception.node import PerceptionNode
-except ImportError:  # not built yet: detections from sim/truth
-    PerceptionNode = None  # type: ignore[assignment,misc]
 
 STEPS = ["locate", "approach", "descend", "grasp", "lift", "transport", "align", "insert",
          "release", "retreat"]
@@ -55,22 +51,12 @@ def seated_height() -> float:
     return b_top - a_bottom
 
 
-def yaw_of(q: list[float]) -> float:
-    w, x, y, z = q
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return math.atan2(math.sin(2 * yaw), math.cos(2 * yaw)) / 2  # a brick's yaw is mod pi
-
-
 class Sequencer(Node):
     """Sends the goals one by one and records the wrist force and the truth."""
 
     kind = "test_sequencer"
     inputs = ("executor_result", "endpoint", "truth")
-    outputs = ("executor_goal", "objects")
-
-    def __init__(self, *args, truth_detections: bool, **kw) -> None:
-        super().__init__(*args, **kw)
-        self.truth_detections = truth_detections
+    outputs = ("executor_goal",)
 
     async def setup(self) -> None:
         self.goals = self.publisher(self.keys.executor_goal)
@@ -81,16 +67,9 @@ class Sequencer(Node):
                        lambda k, m: self.forces.append((m.header.stamp_ns, m.force[2])),
                        delivery="fifo")
         self.subscribe(self.keys.truth, self.on_truth)
-        if self.truth_detections:
-            self.objects = self.publisher(self.keys.objects)
 
     def on_truth(self, key: str, msg: SimTruth) -> None:
         self.truth = msg
-        if self.truth_detections:
-            objs = [ObjectDetection(label=o.name, position=o.position, yaw=yaw_of(o.orientation))
-                    for o in msg.objects if o.name in ("block_a", "block_b")]
-            self.objects.put(ObjectDetections(header=Header(stamp_ns=msg.header.stamp_ns),
-                                              camera="truth", objects=objs))
 
     def pose(self, name: str) -> np.ndarray:
         assert self.truth is not None
@@ -126,13 +105,11 @@ async def sim_bridge(bus: BusConfig, seed: int, head_rate_hz: float) -> AsyncIte
 @pytest.mark.parametrize("seed", [0, 3])
 async def test_reproduction_seats_a_on_b_under_the_force_guard(bus, seed: int) -> None:
     wall0 = time.monotonic()
-    perceive = PerceptionNode is not None
     config = ExecutorConfig()
     executor = ExecutorNode(config, bus)
-    seq = Sequencer(bus=bus, truth_detections=not perceive)
-    nodes = [executor, seq] + ([PerceptionNode(bus=bus)] if perceive else [])
+    seq = Sequencer(bus=bus)
     results = {}
-    async with running(*nodes), sim_bridge(bus, seed, 15.0 if perceive else 0.0):
+    async with running(executor, seq, PerceptionNode(bus=bus)), sim_bridge(bus, seed, 15.0):
         for _ in range(600):  # the simulator is up: first truth, joint states and detections
             if (seq.truth is not None and executor.robot.has_state
                     and executor.robot.objects is not None):
@@ -157,8 +134,7 @@ async def test_reproduction_seats_a_on_b_under_the_force_guard(bus, seed: int) -
         dxy = np.linalg.norm(seq.pose("block_a")[:2] - seq.pose("block_b")[:2])
         sim_s = (seq.forces[-1][0] - seq.forces[0][0]) * 1e-9
         rtf = sim_s / (time.monotonic() - wall_start)
-    source = "perception" if perceive else "sim/truth"
-    print(f"\nseed {seed} ({source} detections, sim fast: {sim_s:.1f} s simulated, "
+    print(f"\nseed {seed} (perception detections, sim fast: {sim_s:.1f} s simulated, "
           f"{rtf:.1f}x real time):")
     for action, (res, wall) in results.items():
         d = res.detail
@@ -179,7 +155,9 @@ async def test_reproduction_seats_a_on_b_under_the_force_guard(bus, seed: int) -
           f"wall {time.monotonic() - wall0:.1f} s")
     assert dz == pytest.approx(seated, abs=0.002)
     # The guarded insert stops at the threshold: the wrist force never exceeds it by 5 N.
-    assert peak_insert <= config.insert_force_n + 5.0
-    assert peak_all <= config.insert_force_n + 5.0
-    assert results["insert"][0].detail["peak_force_n"] >= config.insert_force_n
+    assert peak_insert <= config.insert.seat_force_n + 5.0
+    assert peak_all <= config.insert.seat_force_n + 5.0
+    assert results["insert"][0].detail["peak_force_n"] >= config.insert.seat_force_n
     assert results["transport"][0].detail["used_learned_trajectory"] == 0.0
+    assert (results["transport"][0].path, results["transport"][0].path_reason) == \
+        ("min_jerk", "no learned trajectory received")

@@ -44,3 +44,59 @@ def test_pre_insert_error_is_in_bs_frame_and_a_half_turn_is_no_yaw_error() -> No
     assert err["x_mm"] == 2.0 and err["y_mm"] == 0.0
     assert err["yaw_deg"] == 2.0
     assert pre_insert_error(SimTruth(objects=[])) == {}
+
+
+def fake_watcher(transport):
+    """What Demo.evaluate and Eval.trial read of the watcher, without a bus."""
+    import threading
+    from types import SimpleNamespace
+
+    return SimpleNamespace(lock=threading.Lock(), last_truth=None, force_log=[],
+                           pre_insert_truth=None, transport=transport)
+
+
+def test_summary_says_which_transport_path_ran_and_why(tmp_path) -> None:
+    from lfd.demo import Demo, DemoOptions
+    from protocol.messages import ExecutorResult
+
+    demo = Demo(DemoOptions(out=tmp_path))
+    fell_back = ExecutorResult(goal_id="g", action="transport", success=True, path="min_jerk",
+                               path_reason="learned trajectory refused: refused: too fast")
+    demo.evaluate(fake_watcher(fell_back))
+    assert demo.summary["transport_path"] == "min_jerk"
+    assert demo.summary["transport_reason"] == "learned trajectory refused: refused: too fast"
+    demo.evaluate(fake_watcher(None))
+    assert demo.summary["transport_path"] is None
+    assert demo.summary["transport_reason"] == "no transport result received"
+
+
+def test_eval_results_and_table_report_the_transport_path_per_trial(tmp_path, capsys) -> None:
+    import json
+
+    from lfd.demo import DemoOptions
+    from lfd.eval import Eval
+    from protocol.messages import ExecutorResult
+
+    ev = Eval(DemoOptions(out=tmp_path), trials=2, model_dir=None)
+    paths = {7: ("learned", "learned trajectory received"),
+             8: ("min_jerk", "no learned trajectory received")}
+
+    def reproduce(watcher, seed, **sim):  # no simulator: the transport's result comes in
+        assert watcher.transport is None  # each trial starts without the last one's result
+        path, reason = paths[seed]
+        watcher.transport = ExecutorResult(goal_id=str(seed), action="transport", success=True,
+                                           path=path, path_reason=reason)
+        return True, ""
+
+    ev.reproduce = reproduce
+    watcher = fake_watcher(None)
+    for seed in paths:
+        ev.results.append(ev.trial(watcher, seed))
+    ev.write_results()
+    trials = json.loads((tmp_path / "results.json").read_text())["trials"]
+    assert [(t["transport_path"], t["transport_reason"]) for t in trials] == list(paths.values())
+    ev.print_table()
+    out = capsys.readouterr().out
+    assert "transport" in out.splitlines()[1]  # the table's header
+    assert "transport not on the learned trajectory in 1/2: seed 8: min_jerk (no learned " \
+           "trajectory received)" in out

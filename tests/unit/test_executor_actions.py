@@ -20,16 +20,12 @@ from protocol.arrays import NDArray
 from protocol.baxter import LOWER, MAX_SPEED, UPPER
 from protocol.messages import EndpointState, ExecutorGoal, ObjectDetection, Trajectory
 from services.executor import ik
-from services.executor.actions import (
-    A,
-    ActionResult,
-    Actions,
-    ActionSettings,
-    B,
-    RobotFault,
-    RobotIO,
-)
+from services.executor.actions import A, ActionResult, B, RobotFault, RobotIO
+from services.executor.goals import Actions
+from services.executor.place import LEARNED, LEARNED_REASON, MIN_JERK, NO_TRAJECTORY, REFUSED
+from services.executor.press import PressSettings, next_press
 from services.executor.safety import table_margin
+from services.executor.settings import ActionSettings
 
 STATE_DT = 0.01  # the fake publishes joint states at 100 Hz of its own clock
 SEATED_DZ = 0.025
@@ -150,8 +146,9 @@ class FakeWorld(RobotIO):
         self.peak = max(self.peak, self.force)
 
 
-def settings(**kw) -> ActionSettings:
-    return ActionSettings(**kw)
+def settings(insert: dict | None = None, **kw) -> ActionSettings:
+    """Action settings with ``kw`` changed, and ``insert`` the press settings changed."""
+    return ActionSettings(insert=PressSettings(**(insert or {})), **kw)
 
 
 def goal(action: str, timeout_s: float = 30.0, **params: float) -> ExecutorGoal:
@@ -194,9 +191,12 @@ async def test_pick_transport_align_insert_release_seats_a_on_b() -> None:
     # A ended on B, seated, the press stopped at the threshold and never beyond +5 N.
     assert np.linalg.norm(world.a[:2] - world.b[:2]) < 1e-3
     assert world.a[2] - world.b[2] == pytest.approx(SEATED_DZ, abs=1e-6)
-    assert s.insert_force_n <= results["insert"].detail["peak_force_n"] <= s.insert_force_n + 5
-    assert world.peak <= s.insert_force_n + 5
+    assert s.insert.seat_force_n <= results["insert"].detail["peak_force_n"] <= s.insert.seat_force_n + 5
+    assert world.peak <= s.insert.seat_force_n + 5
     assert results["transport"].detail["used_learned_trajectory"] == 0.0
+    assert (results["transport"].path, results["transport"].path_reason) == \
+        (MIN_JERK, NO_TRAJECTORY)
+    assert all(r.path == "" for name, r in results.items() if name != "transport")
     assert results["grasp"].detail["opening_mm"] == pytest.approx(30.0)
     # The fake's spring lets the hand sink force / stiffness (1.4 mm at 14 N) below the seat.
     assert -2.0 < results["insert"].detail["seat_height_error_mm"] < 0.0
@@ -223,27 +223,101 @@ async def test_align_corrects_a_perceived_offset_of_the_held_block() -> None:
     assert world.a[2] - world.b[2] == pytest.approx(SEATED_DZ, abs=1e-6)
 
 
-async def test_transport_follows_a_learned_trajectory_when_one_was_received() -> None:
-    s = settings()
-    world = FakeWorld(s)
-    actions = Actions(world, s)
-    await run_sequence(world, actions, ["locate", "approach", "descend", "grasp", "lift"])
-    # A learned carry with a bump in S1 (a demonstrated arc), 50 samples over 4 s.
+def carry(world: FakeWorld, actions: Actions, s: ActionSettings) -> Trajectory:
+    """A learned carry from the arm to above B with an arc in S1, 50 samples over 4 s."""
     q0 = world.joints()
     qb = actions._solve(actions._above_b_tcp(actions.memory.b, s.place_clearance),
                         actions._place_yaw(actions.memory.b), seed=q0)
     t = np.linspace(0.0, 4.0, 50)
     means = q0 + (qb - q0) * (t / 4.0)[:, None]
     means[:, 1] -= 0.15 * np.sin(np.pi * t / 4.0)
-    world.traj = Trajectory(skill="assembly", arm="right", joint_names=list(world.joint_names),
-                            times=NDArray.of(t), means=NDArray.of(means))
+    return Trajectory(skill="assembly", arm="right", joint_names=list(world.joint_names),
+                      times=NDArray.of(t), means=NDArray.of(means))
+
+
+async def test_transport_follows_a_learned_trajectory_when_one_was_received() -> None:
+    s = settings()
+    world = FakeWorld(s)
+    actions = Actions(world, s)
+    await run_sequence(world, actions, ["locate", "approach", "descend", "grasp", "lift"])
+    world.traj = carry(world, actions, s)  # with a bump in S1 (a demonstrated arc)
     res = await actions.run(goal("transport"))
     assert res.success, res.cause
     assert res.detail["used_learned_trajectory"] == 1.0
+    assert (res.path, res.path_reason) == (LEARNED, LEARNED_REASON)
     assert res.detail["move_s"] >= 4.0 - 1e-9
     # It arrives where the min-jerk move would: above B.
     assert res.detail["tcp_error_mm"] < 2.0
     assert_every_command_safe(world, s)
+
+
+def out_of_limits(traj: Trajectory) -> Trajectory:
+    """The carry with S1 swinging far past its limit half-way (the planner refuses it)."""
+    means = traj.means.numpy().copy()
+    means[20:30, 1] = 5.0
+    return Trajectory(skill=traj.skill, arm=traj.arm, joint_names=traj.joint_names,
+                      times=traj.times, means=NDArray.of(means))
+
+
+def without_elbow(traj: Trajectory) -> Trajectory:
+    """The carry without the E1 column (a model learned on other joints)."""
+    keep = [i for i, n in enumerate(traj.joint_names) if n != "right_e1"]
+    return Trajectory(skill=traj.skill, arm=traj.arm,
+                      joint_names=[traj.joint_names[i] for i in keep], times=traj.times,
+                      means=NDArray.of(traj.means.numpy()[:, keep]))
+
+
+def other_arm(traj: Trajectory) -> Trajectory:
+    return Trajectory(skill=traj.skill, arm="left",
+                      joint_names=[n.replace("right_", "left_") for n in traj.joint_names],
+                      times=traj.times, means=traj.means)
+
+
+@pytest.mark.parametrize("make, path, reason", [
+    (carry, LEARNED, LEARNED_REASON),
+    (None, MIN_JERK, NO_TRAJECTORY),
+    (without_elbow, MIN_JERK, "trajectory lacks right_e1"),
+    (other_arm, MIN_JERK, "trajectory is for the left arm, not the right"),
+    (out_of_limits, MIN_JERK, REFUSED + ": refused: retargeted trajectory leaves the joint limits"),
+], ids=["learned", "none_received", "lacks_joints", "other_arm", "refused"])
+async def test_transport_result_names_the_path_it_took_and_why(make, path, reason) -> None:
+    """The result says which way the carry went and why, in fields a program reads (the
+    node copies them into ExecutorResult.path and path_reason); the log says it too."""
+    s = settings()
+    world = FakeWorld(s)
+    logged: list[str] = []
+    actions = Actions(world, s, log=logged.append)
+    await run_sequence(world, actions, ["locate", "approach", "descend", "grasp", "lift"])
+    world.traj = None if make is None else (
+        carry(world, actions, s) if make is carry else make(carry(world, actions, s)))
+    res = await actions.run(goal("transport"))
+    assert res.success, res.cause
+    assert res.path == path
+    assert res.path_reason.startswith(reason), res.path_reason
+    assert res.detail["used_learned_trajectory"] == float(path == LEARNED)
+    assert res.detail.get("learned_refused", 0.0) == float(reason.startswith(REFUSED))
+    fell_back = [m for m in logged if m.startswith("transport:")]
+    assert fell_back == ([] if path == LEARNED else [f"transport: {res.path_reason}; a min-jerk "
+                                                      "joint move instead"])
+    assert res.detail["tcp_error_mm"] < 2.0  # either way it arrives above B
+    # The next goal reports no path of its own.
+    assert (await actions.run(goal("align"))).path == ""
+
+
+def test_executor_result_carries_the_path_and_old_payloads_still_decode() -> None:
+    import msgspec
+
+    from protocol import codec
+    from protocol.messages import ExecutorResult
+
+    msg = ExecutorResult(goal_id="g", action="transport", success=True, path=MIN_JERK,
+                         path_reason=NO_TRAJECTORY)
+    back = codec.decode(codec.encode(msg), ExecutorResult)
+    assert (back.path, back.path_reason) == (MIN_JERK, NO_TRAJECTORY)
+    old = msgspec.msgpack.encode({"goal_id": "g", "action": "transport", "success": True,
+                                  "cause": "", "detail": {"move_s": 1.0}})
+    back = codec.decode(old, ExecutorResult)
+    assert (back.path, back.path_reason) == ("", "") and back.detail == {"move_s": 1.0}
 
 
 async def test_locate_names_the_missing_block() -> None:
@@ -334,19 +408,19 @@ async def test_losing_the_block_during_lift_is_a_grasp_failure() -> None:
 async def test_press_above_the_abort_limit_is_a_force_limit() -> None:
     # A stiff contact and a coarse step (no slowing down with the force): one step goes
     # from below 14 N to above 25 N.
-    s = settings(insert_speed=0.1, insert_slow_speed=0.1, insert_step=0.001,
-                 insert_max_lead=0.002, insert_min_speed_fraction=1.0)
+    s = settings(insert={"speed": 0.1, "slow_speed": 0.1, "max_step": 0.001, "max_lead": 0.002,
+                         "min_speed_fraction": 1.0})
     world = FakeWorld(s, stiffness=200_000.0)
     actions = Actions(world, s)
     results = await run_sequence(world, actions, PICK_AND_PLACE[:8])
     res = results["insert"]
     assert not res.success and res.cause == "force limit"
-    assert res.detail["peak_force_n"] >= s.insert_abort_n
+    assert res.detail["peak_force_n"] >= s.insert.abort_force_n
 
 
 async def test_press_on_the_stud_tops_is_not_called_seated() -> None:
     # align_tolerance: the 5 mm error is not corrected; no search: the first press decides.
-    s = settings(align_tolerance=0.006, insert_search_attempts=0)
+    s = settings(align_tolerance=0.006, insert={"search_attempts": 0})
     world = FakeWorld(s)
     actions = Actions(world, s)
     await run_sequence(world, actions, ["locate", "approach", "descend", "grasp", "lift"])
@@ -373,7 +447,7 @@ async def test_press_on_the_studs_searches_towards_the_touching_rim_and_seats() 
     shift = np.array([res.detail["search_x_mm"], res.detail["search_y_mm"]])
     np.testing.assert_allclose(shift, -1.8 * np.array([c, si]), atol=1e-3)  # mm, rounded
     assert world.a[2] - world.b[2] == pytest.approx(SEATED_DZ, abs=1e-6)
-    assert res.detail["peak_force_n"] <= s.insert_force_n + 5
+    assert res.detail["peak_force_n"] <= s.insert.seat_force_n + 5
 
 
 def test_search_shifts_then_turns_within_bounds_and_never_repeats_a_place() -> None:
@@ -385,21 +459,22 @@ def test_search_shifts_then_turns_within_bounds_and_never_repeats_a_place() -> N
     tried = [(xy0.copy(), yaw0)]
 
     def next_(xy, yaw, lever, twist):
-        nxt = actions._search_next(xy, yaw, yaw0, np.asarray(lever), twist, tried)
+        nxt = next_press(xy, yaw, yaw0, np.asarray(lever), twist, tried, actions.memory.b.yaw,
+                         s.insert)
         if nxt is not None:
             tried.append(nxt)
         return nxt
 
     # A contact at A's +x end wall: shift +x by one step, yaw kept.
     xy1, yaw1 = next_(xy0, yaw0, [0.025, 0.0], 0.0)
-    np.testing.assert_allclose(xy1 - xy0, [s.insert_search_step, 0.0])
+    np.testing.assert_allclose(xy1 - xy0, [s.insert.search_step, 0.0])
     assert yaw1 == yaw0
     # The contact flips to the -x wall: going back is no news, so across the other axis.
     xy2, yaw2 = next_(xy1, yaw1, [-0.025, 0.0], 0.0)
-    np.testing.assert_allclose(xy2 - xy1, [0.0, s.insert_search_step])
+    np.testing.assert_allclose(xy2 - xy1, [0.0, s.insert.search_step])
     # A central contact: turn the way it twists A, again (two steps add up, no more), then
     # one step the other way from the aligned yaw.
-    th = s.insert_search_yaw
+    th = s.insert.search_yaw
     xy3, yaw3 = next_(xy2, yaw2, [0.0, 0.0], -0.01)
     np.testing.assert_allclose(xy3, xy2)
     assert yaw3 == pytest.approx(yaw0 - th)
@@ -416,11 +491,11 @@ def test_search_turns_first_when_the_contact_twists_a_hard() -> None:
     actions = Actions(FakeWorld(s), s)
     actions.memory.b = ObjectDetection(label=B, position=[0.6, -0.4, -0.16], yaw=0.0)
     xy0, yaw0 = np.array([0.6, -0.4]), 0.2
-    twist = -1.5 * s.insert_search_twist_nm  # as a block turned +3 deg on B's studs reads
-    xy, yaw = actions._search_next(xy0, yaw0, yaw0, np.array([0.0, -0.012]), twist,
-                                   [(xy0, yaw0)])
+    twist = -1.5 * s.insert.search_twist_nm  # as a block turned +3 deg on B's studs reads
+    xy, yaw = next_press(xy0, yaw0, yaw0, np.array([0.0, -0.012]), twist, [(xy0, yaw0)],
+                         actions.memory.b.yaw, s.insert)
     np.testing.assert_allclose(xy, xy0)
-    assert yaw == pytest.approx(yaw0 - s.insert_search_yaw)
+    assert yaw == pytest.approx(yaw0 - s.insert.search_yaw)
 
 
 async def test_press_that_never_meets_resistance_is_a_miss() -> None:
@@ -431,7 +506,7 @@ async def test_press_that_never_meets_resistance_is_a_miss() -> None:
     world.b = world.b + [0.0, 0.0, -0.05]  # B is not where the press expects it
     res = await actions.run(goal("insert"))
     assert not res.success and res.cause == "insert missed: no contact force"
-    assert res.detail["travel_mm"] == pytest.approx(s.insert_max_travel * 1e3, abs=0.5)
+    assert res.detail["travel_mm"] == pytest.approx(s.insert.max_travel * 1e3, abs=0.5)
 
 
 async def test_a_collision_during_any_motion_stops_it_as_a_force_limit() -> None:
@@ -877,21 +952,86 @@ async def test_follow_waits_for_the_first_target_then_times_out() -> None:
 
 def test_settings_are_validated() -> None:
     for bad in ({"arm": "middle"}, {"command_rate_hz": 5.0}, {"speed_scale": 0.0},
-                {"insert_abort_n": 10.0}, {"grasp_min_opening": 0.08}, {"deadman_s": -1.0},
+                {"insert": {"speed": 1.0}},
+                {"grasp_min_opening": 0.08}, {"deadman_s": -1.0},
                 {"home": [0.0] * 6}, {"press_axis_sign": 0.5}, {"line_speed": math.nan},
                 {"follow_keepalive_s": 0.1}, {"follow_keepalive_s": -0.01}):
         with pytest.raises(ValueError):
             ActionSettings(**bad)
     lim = ActionSettings(speed_scale=0.4).safety_limits()
     assert lim.deadman_timeout == 0.2 and lim.speed_scale == 0.4
+    for bad in ({"abort_force_n": 10.0}, {"contact_force_n": 14.0}, {"slow_speed": 0.01},
+                {"max_step": 0.03}, {"seat_samples": 0}, {"search_attempts": -1},
+                {"timeout_s": math.inf}):
+        with pytest.raises(ValueError):
+            PressSettings(**bad)
     from services.executor.node import ExecutorConfig
 
     for bad in ({"target_clock": "sundial"}, {"wall_timeout_factor": 0.5},
-                {"insert_force_n": 30.0}, {"health_period_s": 0.0}):
+                {"health_period_s": 0.0}):
         with pytest.raises(ValueError):
             ExecutorConfig(**bad)
     c = ExecutorConfig()
-    assert (c.approach_height, c.insert_force_n, c.insert_abort_n, c.deadman_s) == (0.38, 14, 25, 0.2)
+    assert (c.approach_height, c.insert.seat_force_n, c.insert.abort_force_n, c.deadman_s) == \
+        (0.38, 14, 25, 0.2)
+
+
+async def test_the_press_runs_with_the_insert_core_defaults(monkeypatch) -> None:
+    """One definition of every insert parameter: the press the executor runs is configured
+    by exactly the pure core's defaults (PressSettings()), nothing rewritten on the way."""
+    from services.executor import press
+    from services.executor.node import ExecutorConfig
+
+    assert ExecutorConfig().insert == ActionSettings().insert == PressSettings()
+    started: list[press.PressSettings] = []
+    updates: list[press.GuardedInsert] = []
+    start, update = press.GuardedInsert.start, press.GuardedInsert.update
+
+    def spy_start(*args, **kw):
+        gi = start(*args, **kw)
+        started.append(gi.config)
+        return gi
+
+    def spy_update(self, *args):
+        updates.append(self)
+        return update(self, *args)
+
+    monkeypatch.setattr(press.GuardedInsert, "start", spy_start)
+    monkeypatch.setattr(press.GuardedInsert, "update", spy_update)
+    s = ExecutorConfig()
+    world = FakeWorld(s)
+    results = await run_sequence(world, Actions(world, s), PICK_AND_PLACE[:8])
+    assert results["insert"].success, results["insert"].cause
+    assert started == [PressSettings()]
+    assert updates and all(gi.config is s.insert for gi in updates)
+    # What the defaults are (thesis F_0 and the press speeds the demo seats with).
+    d = PressSettings()
+    assert (d.seat_force_n, d.abort_force_n, d.speed, d.slow_speed, d.max_step, d.max_lead,
+            d.max_travel, d.timeout_s) == (14.0, 25.0, 0.005, 0.0025, 0.0002, 0.003, 0.02, 15.0)
+
+
+def test_the_insert_section_is_set_from_toml_and_dotted_flags() -> None:
+    """``[executor.insert]`` and ``--insert.NAME`` set the press; unknown or bad ones are
+    errors naming the field; ``lfd run executor --help`` lists every press field."""
+    import argparse
+
+    from services.executor.node import ExecutorConfig
+    from services.runtime import config as cfg
+
+    c = cfg.build(ExecutorConfig, {"insert": {"seat_force_n": 12.0}},
+                  {"insert.search_attempts": "2"})
+    assert (c.insert.seat_force_n, c.insert.search_attempts) == (12.0, 2)
+    assert c.insert.abort_force_n == PressSettings().abort_force_n
+    with pytest.raises(cfg.ConfigError, match="seat_forse_n"):
+        cfg.build(ExecutorConfig, {}, {"insert.seat_forse_n": "12"})
+    with pytest.raises(cfg.ConfigError, match="abort_force_n"):
+        cfg.build(ExecutorConfig, {"insert": {"seat_force_n": 30.0}})
+    parser = argparse.ArgumentParser()
+    cfg.add_config_flags(parser, ExecutorConfig)
+    text = parser.format_help()
+    for name in PressSettings.__dataclass_fields__:
+        assert f"--insert.{name.replace('_', '-')}" in text
+    assert "means seated (thesis F_0) [default: 14.0]" in " ".join(text.split())
 
 
 # --------------------------------------------------------------------------- with physics
@@ -960,5 +1100,5 @@ async def test_actions_seat_a_on_b_in_the_mujoco_simulator(seed: int) -> None:
         print(f"seed {seed}: A over B {dz * 1e3:.2f} mm, peak {io.peak:.1f} N, "
               f"insert {results['insert'].detail}")
         assert dz == pytest.approx(SEATED_DZ, abs=0.002)
-        assert io.peak <= s.insert_force_n + 5
+        assert io.peak <= s.insert.seat_force_n + 5
         assert sim.warnings() == {}

@@ -1,14 +1,16 @@
-"""Motion generators: min-jerk, Cartesian lines, retargeting, transport, guarded insert, align."""
+"""Motion generators: min-jerk, Cartesian lines, retargeting, transport, align; and the guarded
+press (services/executor/press.py)."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from protocol.baxter import LOWER, MAX_SPEED, UPPER, forward_kinematics
-from services.executor import ik
+from services.executor import ik, press
 from services.executor import motions as m
 
 # --------------------------------------------------------------------------- min-jerk
@@ -219,10 +221,14 @@ def test_transport_refuses_bad_input_and_limit_violations() -> None:
 
 # --------------------------------------------------------------------------- guarded insert
 
+# A fixed step of 1 mm per update at any speed (no slow zone, no taper): the guard alone.
+FIXED = press.PressSettings(max_step=0.001, speed=1.0, slow_speed=1.0, min_speed_fraction=1.0,
+                            max_lead=0.01, max_travel=0.03, timeout_s=10.0)
+
 
 def test_guarded_insert_descends_in_steps_and_seats_at_threshold() -> None:
-    cfg = m.InsertConfig(step=0.001, seat_force=14.0, abort_force=25.0)
-    state = m.GuardedInsert.start(0.10, 0.0, cfg)
+    cfg = replace(FIXED, seat_force_n=14.0, abort_force_n=25.0)
+    state = press.GuardedInsert.start(0.10, 0.0, cfg)
     z_contact, k = 0.095, 4000.0  # a spring 5 mm below: 4 N per mm of press
     z, t = 0.10, 0.0
     targets = []
@@ -241,17 +247,17 @@ def test_guarded_insert_descends_in_steps_and_seats_at_threshold() -> None:
 
 
 def test_guarded_insert_force_limit_beats_seated() -> None:
-    state = m.GuardedInsert.start(0.1, 0.0)
+    state = press.GuardedInsert.start(0.1, 0.0)
     state, d = state.update(0.099, 30.0, 0.1)
     assert d.outcome == "force_limit"
 
 
 def test_guarded_insert_timeout_and_travel_limit() -> None:
-    cfg = m.InsertConfig(timeout=1.0, max_travel=0.02)
-    state = m.GuardedInsert.start(0.1, 0.0, cfg)
+    cfg = replace(FIXED, timeout_s=1.0, max_travel=0.02)
+    state = press.GuardedInsert.start(0.1, 0.0, cfg)
     _, d = state.update(0.1, 0.0, 1.5)
     assert d.outcome == "timeout"
-    state = m.GuardedInsert.start(0.1, 0.0, cfg)
+    state = press.GuardedInsert.start(0.1, 0.0, cfg)
     z = 0.1
     for i in range(100):  # nothing under the block: it sinks freely
         state, d = state.update(z, 0.0, 0.01 * i)
@@ -263,7 +269,7 @@ def test_guarded_insert_timeout_and_travel_limit() -> None:
 
 
 def test_guarded_insert_seat_samples_filter_a_spike() -> None:
-    state = m.GuardedInsert.start(0.1, 0.0, m.InsertConfig(seat_samples=3))
+    state = press.GuardedInsert.start(0.1, 0.0, press.PressSettings(seat_samples=3))
     state, d = state.update(0.1, 15.0, 0.01)
     assert d.outcome == "descend"
     state, d = state.update(0.1, 2.0, 0.02)  # spike over, counter resets
@@ -275,15 +281,15 @@ def test_guarded_insert_seat_samples_filter_a_spike() -> None:
 
 
 def test_guarded_insert_target_never_runs_far_ahead_of_the_hand() -> None:
-    cfg = m.InsertConfig(max_lead=0.003)
-    state = m.GuardedInsert.start(0.1, 0.0, cfg)
+    cfg = replace(FIXED, max_lead=0.003)
+    state = press.GuardedInsert.start(0.1, 0.0, cfg)
     for i in range(10):  # the hand is stuck at 0.1 and force stays low
         state, d = state.update(0.1, 1.0, 0.01 * i)
     assert d.outcome == "descend" and d.target_z == pytest.approx(0.097)
 
 
 def test_guarded_insert_fault_on_nan_and_terminal_is_sticky() -> None:
-    state = m.GuardedInsert.start(0.1, 0.0)
+    state = press.GuardedInsert.start(0.1, 0.0)
     state, d = state.update(0.1, 1.0, 0.01)
     last = d.target_z
     state, d = state.update(0.1, math.nan, 0.02)
@@ -292,13 +298,63 @@ def test_guarded_insert_fault_on_nan_and_terminal_is_sticky() -> None:
     assert d2.outcome == "fault" and d2.target_z == last
 
 
+def test_guarded_insert_nan_force_after_contact_is_a_fault_not_a_crash() -> None:
+    state = press.GuardedInsert.start(0.1, 0.0)
+    state, d = state.update(0.1, 5.0, 0.02)  # touching: the tapered speed uses the force
+    assert state.touched
+    state, d = state.update(0.1, math.nan, 0.04)
+    assert d.outcome == "fault"
+
+
+def test_press_speed_is_fast_in_free_air_slow_near_the_seat_and_tapers_with_force() -> None:
+    """The speed policy (the executor's defaults): 5 mm/s in free air, 2.5 mm/s from the
+    slow zone above B's stud tops to the seat or once touching, and down to a fifth of that
+    as the force nears the seat force; each step is speed x time since the last update,
+    capped at max_step after a stall."""
+    c = press.PressSettings()
+    seated, studs = 0.05, 0.006
+    gi = press.GuardedInsert.start(0.08, 0.0, c, seated_z=seated, stud_height=studs)
+    assert gi.speed_at(0.08, 0.0, False) == c.speed  # far above: free air
+    top = seated + studs + c.slow_zone  # where the slow zone starts, from above
+    assert gi.speed_at(top + 1e-4, 0.0, False) == c.speed
+    assert gi.speed_at(top - 1e-4, 0.0, False) == c.slow_speed
+    assert gi.speed_at(seated - c.slow_zone + 1e-4, 0.0, False) == c.slow_speed
+    assert gi.speed_at(seated - c.slow_zone - 1e-4, 0.0, False) == c.speed
+    # Touching (anywhere): slow, and slower the nearer the force is to the seat force.
+    assert gi.speed_at(0.08, c.contact_force_n, True) == c.slow_speed
+    half = (c.contact_force_n + c.seat_force_n) / 2
+    assert gi.speed_at(0.08, half, True) == pytest.approx(c.slow_speed / 2)
+    assert gi.speed_at(0.08, c.seat_force_n - 0.1, True) == \
+        pytest.approx(c.slow_speed * c.min_speed_fraction)
+    # Without a known seat only touching slows the press.
+    blind = press.GuardedInsert.start(0.08, 0.0, c)
+    assert blind.speed_at(seated, 0.0, False) == c.speed
+    # Steps: speed x dt in free air; one stalled update moves max_step, not the backlog.
+    gi, d = gi.update(0.08, 0.0, 0.02)
+    assert 0.08 - d.target_z == pytest.approx(c.speed * 0.02)
+    gi, d2 = gi.update(0.08, 0.0, 0.52)
+    assert d.target_z - d2.target_z == pytest.approx(c.max_step)
+    # Touched once: the state remembers it, the force dropping again does not speed it up.
+    gi, d3 = gi.update(0.08, 5.0, 0.54)
+    gi, d4 = gi.update(0.08, 0.0, 0.56)
+    assert gi.touched and d3.target_z - d4.target_z == pytest.approx(c.slow_speed * 0.02)
+
+
 @pytest.mark.parametrize("kwargs", [
-    {"step": 0.0}, {"seat_force": -1.0}, {"abort_force": 10.0}, {"timeout": math.inf},
-    {"max_travel": 0.0005, "step": 0.001}, {"seat_samples": 0}, {"max_lead": 0.0},
+    {"max_step": 0.0}, {"seat_force_n": -1.0}, {"abort_force_n": 10.0}, {"timeout_s": math.inf},
+    {"max_travel": 0.0005, "max_step": 0.001}, {"seat_samples": 0}, {"max_lead": 0.0},
+    {"contact_force_n": 20.0}, {"slow_speed": 0.01}, {"search_attempts": -1},
 ])
-def test_insert_config_validation(kwargs: dict) -> None:
+def test_press_settings_validation(kwargs: dict) -> None:
+    with pytest.raises(ValueError, match=next(iter(kwargs)).split("_")[0]):
+        press.PressSettings(**kwargs)
+
+
+def test_press_start_refuses_a_bad_seat() -> None:
     with pytest.raises(ValueError):
-        m.InsertConfig(**kwargs)
+        press.GuardedInsert.start(0.1, 0.0, seated_z=math.nan, stud_height=0.006)
+    with pytest.raises(ValueError):
+        press.GuardedInsert.start(0.1, 0.0, seated_z=0.05, stud_height=-0.001)
 
 
 # --------------------------------------------------------------------------- align
@@ -340,7 +396,7 @@ def test_contact_point_recovers_where_a_force_acts_including_its_lateral_part() 
     for _ in range(20):
         r = np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.015, 0.015), plane])
         f = np.array([rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(5, 20)])
-        at = m.contact_point(f, np.cross(r, f), plane)
+        at = press.contact_point(f, np.cross(r, f), plane)
         assert at is not None
         np.testing.assert_allclose(at, r[:2], atol=1e-12)
     # Ignoring the lateral force would have been millimetres off: a 1 N push at 7 cm.
@@ -349,8 +405,8 @@ def test_contact_point_recovers_where_a_force_acts_including_its_lateral_part() 
     tau = np.cross(r, f)
     assert abs(-tau[1] / f[2] - r[0]) > 0.004
     # Too little press force, or a bad reading: no answer.
-    assert m.contact_point(np.array([0.0, 0.0, 0.5]), np.zeros(3), plane) is None
-    assert m.contact_point(np.array([0.0, math.nan, 9.0]), np.zeros(3), plane) is None
+    assert press.contact_point(np.array([0.0, 0.0, 0.5]), np.zeros(3), plane) is None
+    assert press.contact_point(np.array([0.0, math.nan, 9.0]), np.zeros(3), plane) is None
 
 
 def test_mean_detection_takes_medians_and_averages_yaw_modulo_half_a_turn() -> None:
