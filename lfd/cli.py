@@ -257,6 +257,23 @@ def _local_time(ns: int) -> str:
     return time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(ns / 1e9))
 
 
+def _config_lines(config: dict, indent: str = "  ", path: str = "") -> list[str]:
+    """A node's config as ``name = value`` lines (values as JSON), aligned; a section (or any
+    non-empty mapping, such as the sequencer's timeouts) follows as an indented
+    ``[path.to.section]`` block, after the fields of its level."""
+    def is_block(v: object) -> bool:
+        return isinstance(v, dict) and bool(v)
+
+    plain = {k: v for k, v in config.items() if not is_block(v)}
+    w = max((len(k) for k in plain), default=0)
+    lines = [f"{indent}{k:<{w}} = {json.dumps(v)}" for k, v in plain.items()]
+    for k, v in config.items():
+        if is_block(v):
+            lines.append(f"{indent}[{path}{k}]")
+            lines += _config_lines(v, indent + "  ", f"{path}{k}.")
+    return lines
+
+
 def cmd_describe(args: argparse.Namespace) -> int:
     bus, keys, session = _open(args)
     expr = keys.info(args.node) if args.node else keys.pattern("info")
@@ -292,9 +309,8 @@ def cmd_describe(args: argparse.Namespace) -> int:
                   f"since {_local_time(info.started_ns)}")
             print(f"  inputs:  {', '.join(info.inputs) or '-'}")
             print(f"  outputs: {', '.join(info.outputs) or '-'}")
-            w = max((len(k) for k in row["config"]), default=0)
-            for k, v in row["config"].items():
-                print(f"  {k:<{w}} = {json.dumps(v)}")
+            for line in _config_lines(row["config"]):
+                print(line)
     for err in errors:
         print(f"lfd describe: a reply failed: {err}", file=sys.stderr)
     if not infos:

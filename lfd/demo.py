@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from lfd.teach import check_session, session_file
 from protocol import messages as m
 from services.runtime import (
     DEFAULT_PORT,
@@ -38,6 +39,7 @@ from services.runtime import (
     open_session,
     run_node,
 )
+from services.runtime.registry import node_names
 from services.runtime.supervisor import (
     ChildProcess,
     ChildSpec,
@@ -47,6 +49,7 @@ from services.runtime.supervisor import (
 )
 
 SPARE_DEMOS = 2  # demonstrations the teacher gives beyond those asked for
+DEMO_SESSION = session_file("demo")  # what lfd demo and lfd eval run beyond the nodes' defaults
 
 
 @dataclass
@@ -92,7 +95,7 @@ class Watcher(Node):
     own asyncio loop in a thread, so the demo's driver stays plain sequential code."""
 
     kind = "lfd_demo"
-    inputs = ("task_status", "truth", "endpoint", "objects", "health", "alive")
+    inputs = ("task_status", "truth", "endpoint", "objects", "health", "alive", "executor_result")
     outputs = ("task_cmd",)
 
     def __init__(self, bus: BusConfig) -> None:
@@ -106,6 +109,7 @@ class Watcher(Node):
         self.alive: set[str] = set()
         self.last_objects: tuple[float, set[str]] = (0.0, set())
         self.health_of: dict[str, m.Health] = {}
+        self.transport: m.ExecutorResult | None = None  # the latest transport's result (its path)
         self._thread = threading.Thread(target=self._serve, name="lfd-demo watcher", daemon=True)
         self._thread.start()
         deadline = time.monotonic() + 30.0
@@ -126,6 +130,8 @@ class Watcher(Node):
         self.subscribe(k.truth, self._truth)
         self.subscribe(k.objects, self._objects)
         self.subscribe(k.pattern("health"), self._health, delivery="fifo")
+        # FIFO: the transport's result is followed within milliseconds by align's.
+        self.subscribe(k.executor_result, self._result, delivery="fifo")
         self._declared.append(self.session.liveliness().declare_subscriber(
             k.pattern("alive"), self._live, history=True))
 
@@ -141,6 +147,11 @@ class Watcher(Node):
     def _objects(self, key: str, msg: m.ObjectDetections) -> None:
         with self.lock:
             self.last_objects = (time.monotonic(), {o.label for o in msg.objects})
+
+    def _result(self, key: str, msg: m.ExecutorResult) -> None:
+        if msg.action == "transport":
+            with self.lock:
+                self.transport = msg
 
     def _health(self, key: str, msg: m.Health) -> None:
         with self.lock:
@@ -227,7 +238,8 @@ class Demo:
 
     # --------------------------------------------------------------- processes
     def common(self) -> list[str]:
-        return ["--port", str(self.opt.port)]
+        """Every node's flags: the bus port and the session file (each node reads its table)."""
+        return ["--port", str(self.opt.port), "--config", str(DEMO_SESSION)]
 
     def start(self, node: str, *args: str) -> None:
         spec = ChildSpec(node, list(args))
@@ -284,22 +296,18 @@ class Demo:
             self.children.clear()
             anchor.close()
 
+    def core_args(self, data: Path) -> dict[str, list[str]]:
+        """The nodes both scenes share, with the flags of this run beyond common() (the
+        rest of their settings is in deploy/sessions/demo.toml)."""
+        return {"perception": [], "executor": [],
+                "learner": ["--data-dir", str(data), "--seed", str(self.opt.seed)],
+                "sequencer": ["--machine.demos-to-learn", str(self.opt.demos)]}
+
     def start_core(self, data: Path) -> None:
         """The nodes both scenes share: perception, executor, learner, sequencer."""
-        self.start("perception")
-        self.start("executor")
-        # The synthetic teacher carries briskly (about 2 s); replayed that fast, the
-        # block can shift in the fingers, so the robot takes 8 s for the same path.
-        self.start("learner", "--data-dir", str(data), "--seed", str(self.opt.seed),
-                   "--plot", "true", "--duration-s", "8")
-        # 10 cm: Kinect noise plus tracking error reach 3 cm and the hand holds the block
-        # 4-5 cm from its centre (measured with the synthetic teacher).
-        self.start("sequencer", "--demos-to-learn", str(self.opt.demos), "--auto-reproduce", "false",
-                   "--grasp-distance-m", "0.10",
-                   # The head camera loses the carried block behind the arm and gripper
-                   # for most of the transport, so "object lost" would be a false alarm
-                   # here; the executor still checks the grasp by finger opening.
-                   "--watch-object-states", "")
+        check_session(DEMO_SESSION, node_names())  # a bad table fails here, before any start
+        for node, args in self.core_args(data).items():
+            self.start(node, *args)
 
     def teach_and_learn(self, watcher: Watcher) -> str:
         """Teach on scene_teach until the sequencer has learned; "" or the failure's cause.
@@ -383,7 +391,13 @@ class Demo:
         with w.lock:
             truth = w.last_truth
             forces = [f for _, state, f in w.force_log if state.startswith("reproduce/insert")]
+            transport = w.transport
         self.summary["peak_force_n"] = round(max(forces), 2) if forces else None
+        # Which way the carry went: "learned", "min_jerk" (the fallback) and why; None when
+        # no transport ran.
+        self.summary["transport_path"] = transport.path if transport is not None else None
+        self.summary["transport_reason"] = (transport.path_reason if transport is not None
+                                            else "no transport result received")
         if truth is None:
             self.summary["cause_truth"] = "no ground truth received"
             return
@@ -391,7 +405,7 @@ class Demo:
         a, b = poses.get("block_a"), poses.get("block_b")
         if a is None or b is None:
             return
-        from sim_bridge.sim import seated
+        from sim_bridge.scene import seated
 
         ok, dz, dxy = seated(a, b)
         self.summary["alignment_error_mm"] = round(dxy * 1e3, 2)

@@ -246,26 +246,35 @@ class FollowOptions:
     seed: int = 1
 
 
+FOLLOW_NODES = ("sim_bridge", "smoother", "mapper", "executor", "skeleton_replay")  # by registry name
+
+
+def node_configs(opt: FollowOptions) -> dict[str, NodeConfig]:
+    """The config of every node of a follow session (the operator aside), by registry name:
+    its table in deploy/sessions/follow.toml plus the options."""
+    from lfd.teach import check_session, make_config, session_file
+
+    session = session_file("follow")
+    check_session(session, FOLLOW_NODES)
+    video = str(Path(opt.out) / "follow.mp4") if opt.video else ""
+    options: dict[str, dict[str, Any]] = {
+        "sim_bridge": {"seed": opt.seed, "video_path": video},
+        "mapper": {"arms": [opt.arm], "mirror": opt.mirror},
+        "executor": {"arm": opt.arm},
+        "skeleton_replay": {"file": opt.file, "hold_first_s": opt.lead_in_s},
+    }
+    return {name: make_config(session, name, **options.get(name, {})) for name in FOLLOW_NODES}
+
+
 def build_nodes(opt: FollowOptions, bus: BusConfig) -> dict[str, Node]:
     """The nodes of a follow session (the operator included), not yet running."""
-    from lfd.teach import make_config
     from services.runtime.registry import node_class
-    from sim_bridge.skeleton_replay import SkeletonReplayConfig, SkeletonReplayNode
 
-    cls = {name: node_class(name) for name in ("sim_bridge", "smoother", "mapper", "executor")}
-    video = str(Path(opt.out) / "follow.mp4") if opt.video else ""
-    nodes: dict[str, Node] = {
-        "sim_bridge": cls["sim_bridge"](make_config(
-            cls["sim_bridge"], scene="teach", seed=opt.seed, head_rate_hz=0.0, wrist_rate_hz=0.0,
-            publish_truth=False, rtf_log_period_s=0.0, video_path=video), bus),
-        "smoother": cls["smoother"](make_config(cls["smoother"]), bus),
-        "mapper": cls["mapper"](make_config(cls["mapper"], arms=[opt.arm], mirror=opt.mirror), bus),
-        "executor": cls["executor"](make_config(cls["executor"], arm=opt.arm), bus),
-        "operator": FollowOperator(opt.arm, bus),
-        "replay": SkeletonReplayNode(SkeletonReplayConfig(
-            file=opt.file, hold_first_s=opt.lead_in_s, puppet=True), bus),
-    }
-    return nodes
+    configs = node_configs(opt)
+    made = {name: node_class(name)(configs[name], bus) for name in FOLLOW_NODES}
+    return {"sim_bridge": made["sim_bridge"], "smoother": made["smoother"],
+            "mapper": made["mapper"], "executor": made["executor"],
+            "operator": FollowOperator(opt.arm, bus), "replay": made["skeleton_replay"]}
 
 
 async def run_session(opt: FollowOptions, bus: BusConfig,

@@ -15,11 +15,9 @@ No learner runs: the sequencer counts each ended demo as stored (``wait_demo_sto
 false) and, after the last one, enters ``learn`` and says so once on ``task/cmd``; nobody
 answers and the session ends right after that last end anyway.
 
-Settings that differ from the nodes' defaults, and why (scene_teach as the head camera sees
-it at 320x240): perception takes blue from saturation 150 up (the preset, 100, also takes the
-puppet's trousers) and reports up to 3 blobs per colour (Baxter's arm is red too; the
-sequencer keeps the blob that is the person's block); the sequencer counts the hand as at
-the block within 10 cm instead of 8 (see :func:`sequencer_config`).
+Settings that differ from the nodes' defaults are in ``deploy/sessions/teach.toml``, each
+with its why (perception's colours and blob count for scene_teach, no wrist cameras, no
+learner to wait for); the command's options go on top (:func:`build_nodes`).
 
 ``lfd/cli.py`` calls :func:`register` with its subparsers.
 """
@@ -29,19 +27,19 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import dataclasses
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from protocol.messages import SegmentEvent, TaskCommand, TaskStatus
 from services.runtime import DEFAULT_PORT, BusConfig, Node, NodeConfig, run_node
-from services.runtime.config import ConfigError
+from services.runtime import config as cfg
 from services.runtime.registry import node_class
 
 log = logging.getLogger("lfd.teach")
@@ -142,14 +140,34 @@ SESSION_NODES = ("sim_bridge", "teacher", "smoother", "mapper", "executor", "per
                  "sequencer")  # what a teaching session runs, by registry name
 
 
-def make_config(cls: type[Node], **values: Any) -> NodeConfig:
-    """``cls.Config`` from ``values``; a field the config does not have is an error that
-    names it (a renamed field must not silently fall back to a default)."""
-    known = {f.name for f in dataclasses.fields(cls.Config)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ConfigError(f"{cls.__name__}.Config has no fields {unknown}")
-    return cls.Config(**values)
+SESSIONS_DIR = Path(__file__).resolve().parents[1] / "deploy" / "sessions"
+
+
+def session_file(session: str) -> Path:
+    """``deploy/sessions/{session}.toml``: what a session's nodes run with beyond their
+    defaults, one table per node (by registry name), read by the one config loader."""
+    return SESSIONS_DIR / f"{session}.toml"
+
+
+def check_session(path: Path, nodes: Iterable[str]) -> dict[str, Any]:
+    """The session file, checked before anything starts: every table names one of ``nodes``
+    and sets only fields of that node's config (else a ConfigError naming them). The values
+    are checked when each config is made, with the command's options."""
+    doc = cfg.check_tables(path, nodes)
+    for name, table in doc.items():
+        unknown = cfg.unknown_fields(node_class(name).Config, table)
+        if unknown:
+            raise cfg.ConfigError(f"{path} [{name}]: unknown fields {unknown} for "
+                                  f"{node_class(name).Config.__name__}")
+    return doc
+
+
+def make_config(session: Path | None, name: str, **values: Any) -> NodeConfig:
+    """Node ``name``'s config: its table in the ``session`` file, then ``values`` (the
+    command's options; a section as a dict). A field the config does not have is a
+    ConfigError that names it: a renamed field must not silently fall back to a default."""
+    return cfg.load(node_class(name).Config, session, name, values,
+                    overrides_from=f"{Path(session).stem if session else 'session'} options")
 
 
 @dataclass
@@ -166,44 +184,41 @@ class TeachOptions:
     closed_loop: bool = True
     pause_s: float = 2.0
     timeout_s: float = 0.0  # wall seconds (0: derived from the number of demos)
-    head_width: int = 320
-    head_height: int = 240
+
+
+TEACH_SESSION = session_file("teach")
 
 
 def sequencer_config(opt: TeachOptions) -> NodeConfig:
     """The sequencer of a teaching session: teach only, no learner behind it."""
-    return make_config(
-        node_class("sequencer"), arm=opt.arm,
-        hand_joint="HandRight" if opt.arm == "right" else "HandLeft",
-        demos_to_learn=opt.demos, auto_reproduce=False,
-        wait_demo_stored=False,  # no learner here to store (and announce) each demo
-        # 10 cm, not the segmenter's 8: Kinect noise on an inferred hand plus the colour
-        # tracker's error on a half-hidden block reach 3 cm, and a hand joint on a block sits
-        # 4-5 cm from its centre (measured with the synthetic teacher; lfd demo uses 10 too).
-        grasp_distance_m=0.10)
+    return make_config(TEACH_SESSION, "sequencer", arm=opt.arm,
+                       hand_joint="HandRight" if opt.arm == "right" else "HandLeft",
+                       machine={"demos_to_learn": opt.demos})
+
+
+def node_configs(opt: TeachOptions) -> dict[str, NodeConfig]:
+    """The config of every node of a teaching session, by registry name: its table in
+    deploy/sessions/teach.toml plus the options."""
+    check_session(TEACH_SESSION, SESSION_NODES)
+    options: dict[str, dict[str, Any]] = {
+        "sim_bridge": {"scene": opt.scene, "seed": opt.seed, "fast": opt.fast,
+                       "speed": opt.speed},
+        "mapper": {"arms": [opt.arm]},
+        "executor": {"arm": opt.arm},
+        "teacher": {"seed": opt.seed, "demos": opt.demos, "arm": opt.arm, "noise": opt.noise,
+                    "closed_loop": opt.closed_loop, "pause_s": opt.pause_s},
+    }
+    return {name: sequencer_config(opt) if name == "sequencer"
+            else make_config(TEACH_SESSION, name, **options.get(name, {}))
+            for name in SESSION_NODES}
 
 
 def build_nodes(opt: TeachOptions, bus: BusConfig) -> dict[str, Node]:
     """Every node of a teaching session (the operator aside), not yet running."""
-    cls = {name: node_class(name) for name in SESSION_NODES}
-    nodes: dict[str, Node] = {
-        "sim_bridge": cls["sim_bridge"](make_config(
-            cls["sim_bridge"], scene=opt.scene, seed=opt.seed, fast=opt.fast, speed=opt.speed,
-            head_width=opt.head_width, head_height=opt.head_height, wrist_rate_hz=0.0,
-            rtf_log_period_s=0.0), bus),
-        "smoother": cls["smoother"](make_config(cls["smoother"]), bus),
-        "mapper": cls["mapper"](make_config(cls["mapper"], arms=[opt.arm]), bus),
-        "executor": cls["executor"](make_config(cls["executor"], arm=opt.arm), bus),
-        # Blue from S 150 up: the preset (S >= 100) also takes the puppet's trousers.
-        "perception": cls["perception"](make_config(
-            cls["perception"], colors={"blue": [[100, 150, 50, 130, 255, 255]]},
-            max_objects=3), bus),  # red: the teacher's block and parts of Baxter's red arm
-        "sequencer": cls["sequencer"](sequencer_config(opt), bus),
-        "teacher": cls["teacher"](make_config(
-            cls["teacher"], seed=opt.seed, demos=opt.demos, arm=opt.arm, noise=opt.noise,
-            closed_loop=opt.closed_loop, pause_s=opt.pause_s), bus),
-    }
-    return nodes
+    configs = node_configs(opt)
+    return {name: node_class(name)(configs[name], bus)
+            for name in ("sim_bridge", "smoother", "mapper", "executor", "perception",
+                         "sequencer", "teacher")}
 
 
 async def run_session(opt: TeachOptions, bus: BusConfig,

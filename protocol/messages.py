@@ -250,17 +250,28 @@ class SimTruth(Message):
 # --------------------------------------------------------------------------- teaching and learning
 
 class MappedJoints(Message):
-    """Joint targets for one arm computed from the teacher's skeleton (or why not)."""
+    """Joint targets for one arm computed from the teacher's skeleton, or why there are none.
+
+    A frame that could not be mapped carries no angles at all (``ok`` False, ``names`` and
+    ``positions`` empty, ``reason`` saying why), so no consumer can mistake it for a target.
+    """
 
     arm: str
     names: list[str]
-    positions: NDArray  # (n,) rad; meaningless when ok is False
+    positions: NDArray  # (n,) rad, one per name; empty when ok is False
     ok: bool = True
-    reason: str = ""
+    reason: str = ""  # why the frame could not be mapped (empty when ok)
     hand_position: list[float] | None = None  # the teacher's hand, camera frame (m)
 
     def validate(self) -> None:
-        self.positions.expect((len(self.names),), finite=self.ok, name="positions")
+        self.positions.expect((len(self.names),), finite=True, name="positions")
+        if self.ok and not self.names:
+            raise ValueError("MappedJoints with ok=True needs joint names and positions")
+        if not self.ok and self.names:
+            raise ValueError("MappedJoints with ok=False carries no joint angles "
+                             f"(got {len(self.names)} names)")
+        if not self.ok and not self.reason:
+            raise ValueError("MappedJoints with ok=False needs a reason")
 
 
 class SegmentEvent(Message):
@@ -404,6 +415,10 @@ class ExecutorResult(Message):
     success: bool
     cause: str = ""
     detail: dict[str, float] = msgspec.field(default_factory=dict)
+    # Which way the action ran where there are two (transport: "learned", or "min_jerk" when
+    # it fell back), and why; empty for actions with one way and in older payloads.
+    path: str = ""
+    path_reason: str = ""
 
 
 class Health(Message):

@@ -255,10 +255,14 @@ class MachineConfig:
     # After learning, go straight to reproduction (False: back to idle and wait for
     # a reproduce command, so the robot never starts moving unasked).
     auto_reproduce: bool = False
-    # Per-state timeouts (s), see DEFAULT_TIMEOUTS_S; keys must be state paths.
+    # Per-state timeouts (s), merged onto DEFAULT_TIMEOUTS_S: a state given here gets its
+    # own limit, every other keeps the default one. Keys must be state paths.
     timeouts_s: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_TIMEOUTS_S))
 
     def __post_init__(self) -> None:
+        # Frozen: the merged mapping is set once, here (the one the machine and `lfd
+        # describe` see); merging again is a no-op.
+        object.__setattr__(self, "timeouts_s", {**DEFAULT_TIMEOUTS_S, **self.timeouts_s})
         if not (isinstance(self.demos_to_learn, int) and self.demos_to_learn >= 1):
             raise ValueError(f"demos_to_learn must be an integer >= 1, got {self.demos_to_learn!r}")
         if not (isinstance(self.grasp_retries, int) and self.grasp_retries >= 0):

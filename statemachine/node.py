@@ -31,7 +31,7 @@ import contextlib
 import secrets
 import time
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -57,7 +57,6 @@ from services.runtime import Node, NodeConfig
 from statemachine.hsm import (
     ACTION_FOR_STATE,
     ALL_STATES,
-    DEFAULT_TIMEOUTS_S,
     SEP,
     MachineConfig,
     StaleEvent,
@@ -69,8 +68,6 @@ from statemachine.pairing import PairedFrame, PairingConfig, StampPairer
 from statemachine.pairing import kinect_to_base as kinect_to_base  # re-exported (tests use it)
 from statemachine.segmenter import Segmenter, SegmenterConfig, SegmentOutput
 
-_SEG = SegmenterConfig()  # defaults of the segmentation thresholds, read below
-_PAIR = PairingConfig()  # defaults of the frame/detection pairing, read below
 STEPS: tuple[str, ...] = tuple(ACTION_FOR_STATE)  # reproduction steps in execution order
 
 
@@ -83,13 +80,13 @@ def _under(state: str, paths: list[str]) -> bool:
 class SequencerConfig(NodeConfig):
     skill: str = "assembly"  # the skill taught, learned and reproduced
     arm: str = "right"  # the arm in goals and segment events
-    demos_to_learn: int = 3  # demonstrations in one teach session before learning starts
-    auto_reproduce: bool = False  # reproduce as soon as the model is learned (lfd demo: true)
-    grasp_retries: int = 1  # failed grasps retried from the approach pose
-    timeouts_s: dict[str, float] = field(default_factory=dict)  # per-state limits (s), merged onto hsm.DEFAULT_TIMEOUTS_S
     step_timeout_s: float = 30.0  # executor goal timeout for steps without a state limit
     required_nodes: list[str] = field(default_factory=lambda: ["executor", "perception", "sim_bridge"])  # liveliness needed during reproduction
-    watch_object_states: list[str] = field(default_factory=lambda: ["reproduce/place/transport"])  # states (or parents) where losing the block faults
+    # States (or parents) where losing the block faults; none by default: the head camera,
+    # the only one the sequencer watches, loses the carried block behind the arm and gripper
+    # for most of the transport, so "object lost" there would be a false alarm (the executor
+    # checks the grasp by finger opening). Name states here for a camera that keeps it in view.
+    watch_object_states: list[str] = field(default_factory=list)
     object_lost_s: float = 0.5  # block unseen this long (detection stamps) = lost
     learner_node: str = "learner"  # its faults/{name} "learn_failed" ends learning with a fault
     executor_node: str = "executor"  # its liveliness returning while teaching re-sends follow
@@ -102,24 +99,10 @@ class SequencerConfig(NodeConfig):
     status_period_s: float = 1.0  # current status is repeated this often for late joiners
     use_sim_clock: bool = True  # state timers count sim time while a clock is published
     wall_clock_states: list[str] = field(default_factory=lambda: ["learn"])  # timers in wall time (computation, not motion)
-    # skeleton/detection pairing by stamp (statemachine/pairing.py)
-    max_object_age_s: float = _PAIR.max_object_age_s  # detections farther than this (s) from a skeleton frame's stamp are ignored; 0 = never
-    max_wait_s: float = _PAIR.max_wait_s  # a frame waits at most this long (s, frame stamps) for the detection stamped after it
-    track_gate_m: float = _PAIR.track_gate_m  # a blob this close to the last block position is the block
-    target_clear_m: float = _PAIR.target_clear_m  # the target is re-measured only while the block is this far (x-y) from it
-    # segmenter thresholds (statemachine/segmenter.py, thesis listing C.2)
-    grasp_distance_m: float = _SEG.grasp_distance_m  # hand-object distance counted as "at" the object
-    grasp_frames: int = _SEG.grasp_frames  # N consecutive close frames before a grasp counts
-    moved_distance_m: float = _SEG.moved_distance_m  # object displacement showing it was picked up
-    place_distance_m: float = _SEG.place_distance_m  # x-y object-target distance counted as placed
-    place_height_m: float = _SEG.place_height_m  # max height above the target for a place
-    still_frames: int = _SEG.still_frames  # M still frames at the target that end a demo
-    still_speed_m_per_frame: float = _SEG.still_speed_m_per_frame  # speed below which the object is still
-    still_lag_frames: int = _SEG.still_lag_frames  # frames the still speed is measured over
-    release_distance_m: float = _SEG.release_distance_m  # hand-object distance meaning let go
-    release_frames: int = _SEG.release_frames  # frames beyond it before a let-go counts
-    max_missing_frames: int = _SEG.max_missing_frames  # K frames without the hand (or, beyond max_hidden_frames, the block) tolerated mid-demo
-    max_hidden_frames: int = _SEG.max_hidden_frames  # frames the block may go unseen while the hand is at it or holds it
+    # Sections: the settings of the pure cores, each defined once in its own class.
+    machine: MachineConfig = field(default_factory=MachineConfig)  # the task machine (statemachine/hsm.py): demos per session, grasp retries, per-state timeouts
+    pairing: PairingConfig = field(default_factory=PairingConfig)  # skeleton/detection pairing by stamp (statemachine/pairing.py)
+    segmenter: SegmenterConfig = field(default_factory=SegmenterConfig)  # segmentation thresholds (statemachine/segmenter.py, thesis listing C.2)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -140,20 +123,10 @@ class SequencerConfig(NodeConfig):
                 raise ValueError(f"{name} has unknown states {unknown}")
         if not all(self.required_nodes):
             raise ValueError("required_nodes must not contain empty names")
-        self.machine_config()  # validates demos_to_learn, grasp_retries, timeouts_s
-        self.segmenter_config()  # validates the thresholds
-        self.pairing_config()  # validates the pairing settings
-
-    def machine_config(self) -> MachineConfig:
-        return MachineConfig(demos_to_learn=self.demos_to_learn, grasp_retries=self.grasp_retries,
-                             auto_reproduce=self.auto_reproduce,
-                             timeouts_s={**DEFAULT_TIMEOUTS_S, **self.timeouts_s})
-
-    def segmenter_config(self) -> SegmenterConfig:
-        return SegmenterConfig(**{f.name: getattr(self, f.name) for f in fields(SegmenterConfig)})
-
-    def pairing_config(self) -> PairingConfig:
-        return PairingConfig(**{f.name: getattr(self, f.name) for f in fields(PairingConfig)})
+        for name, cls in (("machine", MachineConfig), ("pairing", PairingConfig),
+                          ("segmenter", SegmenterConfig)):
+            if not isinstance(getattr(self, name), cls):  # each validated itself when made
+                raise ValueError(f"{name} must be a {cls.__name__}, got {getattr(self, name)!r}")
 
 
 Job = Callable[[], Awaitable[Any]]
@@ -171,9 +144,9 @@ class SequencerNode(Node):
 
     async def setup(self) -> None:
         c = self.config
-        self.machine = TaskMachine(self._on_transition, c.machine_config())
-        self.segmenter = Segmenter(c.segmenter_config())
-        self.pairer = StampPairer(c.pairing_config())
+        self.machine = TaskMachine(self._on_transition, c.machine)
+        self.segmenter = Segmenter(c.segmenter)
+        self.pairer = StampPairer(c.pairing)
         self._run = f"{time.strftime('%Y%m%dT%H%M%S')}-{secrets.token_hex(2)}"  # unique ids per run
         self._jobs: asyncio.Queue[Job] = asyncio.Queue()
         self._entry = self.machine.token  # the state entry the node last acted on
@@ -514,7 +487,7 @@ class SequencerNode(Node):
 
     def _detail(self) -> dict[str, str]:
         m, c = self.machine, self.config
-        d = {"skill": c.skill, "demos": f"{len(m.demo_ids)}/{c.demos_to_learn}"}
+        d = {"skill": c.skill, "demos": f"{len(m.demo_ids)}/{c.machine.demos_to_learn}"}
         if m.action is not None:
             d.update(action=m.action.action, attempt=str(m.action.attempt))
         if m.paused_from:

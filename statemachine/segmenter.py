@@ -63,9 +63,11 @@ SegmentKind = Literal["start", "end", "abort"]
 class SegmenterConfig:
     """Thresholds of the segmentation rule; defaults are for a Kinect at about 30 fps."""
 
-    # Hand-object distance (m) under which the hand is "at" the object. The thesis'
-    # MinDistThreshold; 8 cm covers a hand joint sitting on a 3-6 cm block.
-    grasp_distance_m: float = 0.08
+    # Hand-object distance (m) under which the hand is "at" the object (the thesis'
+    # MinDistThreshold). 10 cm: Kinect noise on an inferred hand plus the colour tracker's
+    # error on a half-hidden block reach 3 cm, and a hand joint on a block sits 4-5 cm from
+    # its centre (measured with the synthetic teacher, whose contact distance is the same).
+    grasp_distance_m: float = 0.10
     # N: consecutive frames the hand must stay at the object before a grasp counts
     # (the thesis' MaxDistCount); 5 frames is about 0.17 s at 30 fps.
     grasp_frames: int = 5

@@ -30,6 +30,7 @@ from protocol.messages import (
     Trajectory,
 )
 from services.runtime import Node
+from services.runtime.config import build
 from statemachine.hsm import ACTION_FOR_STATE
 from statemachine.node import SequencerConfig, SequencerNode, kinect_to_base
 from tests.helpers import running, until
@@ -235,8 +236,9 @@ def skeleton(stamp: int, hand_base: np.ndarray) -> SkeletonFrame:
 
 
 def cfg(**kw: Any) -> SequencerConfig:
+    """A sequencer config from fields and section tables (``machine={...}``), as TOML has them."""
     kw.setdefault("required_nodes", ["executor"])
-    return SequencerConfig(**kw)
+    return build(SequencerConfig, kw, source="test")
 
 
 def assert_chained(statuses: list[TaskStatus]) -> None:
@@ -261,19 +263,28 @@ def test_kinect_to_base_inverts_the_camera_projection() -> None:
 
 
 @pytest.mark.parametrize("bad", [
-    {"demos_to_learn": 0}, {"timeouts_s": {"reproduce/nowhere": 1.0}},
-    {"timeouts_s": {"learn": -1.0}}, {"hand_joint": "Tail"}, {"grasp_frames": 0},
-    {"release_distance_m": 0.01}, {"object_lost_s": 0.0}, {"skill": ""},
+    {"machine": {"demos_to_learn": 0}}, {"machine": {"timeouts_s": {"reproduce/nowhere": 1.0}}},
+    {"machine": {"timeouts_s": {"learn": -1.0}}}, {"hand_joint": "Tail"},
+    {"segmenter": {"grasp_frames": 0}}, {"segmenter": {"release_distance_m": 0.01}},
+    {"object_lost_s": 0.0}, {"skill": ""},
     {"watch_object_states": ["reproduce/place/transprot"]}, {"required_nodes": [""]},
-    {"max_wait_s": -0.1}, {"target_clear_m": 0.0}, {"max_object_age_s": -1.0},
+    {"pairing": {"max_wait_s": -0.1}}, {"pairing": {"target_clear_m": 0.0}},
+    {"pairing": {"max_object_age_s": -1.0}},
+    # unknown: a threshold at its old, flat place, and one misspelt in its section
+    {"grasp_distance_m": 0.1}, {"segmenter": {"grasp_distanc_m": 0.1}},
 ])
 def test_config_is_validated(bad: dict[str, Any]) -> None:
     with pytest.raises(ValueError):
-        SequencerConfig(**bad)
+        cfg(**bad)
+
+
+def test_a_section_must_be_its_config_class() -> None:
+    with pytest.raises(ValueError, match="segmenter must be a SegmenterConfig"):
+        SequencerConfig(segmenter={"grasp_frames": 1})  # type: ignore[arg-type]
 
 
 def test_timeouts_merge_onto_the_defaults() -> None:
-    mc = SequencerConfig(timeouts_s={"reproduce/pick/locate": 2.0}).machine_config()
+    mc = cfg(machine={"timeouts_s": {"reproduce/pick/locate": 2.0}}).machine
     assert mc.timeouts_s["reproduce/pick/locate"] == 2.0 and mc.timeouts_s["learn"] == 120.0
 
 
@@ -281,7 +292,7 @@ def test_timeouts_merge_onto_the_defaults() -> None:
 
 
 async def test_teach_learn_reproduce_done_from_skeleton_and_detections(bus) -> None:
-    seq = SequencerNode(cfg(demos_to_learn=2, auto_reproduce=True), bus)
+    seq = SequencerNode(cfg(machine={"demos_to_learn": 2, "auto_reproduce": True}), bus)
     probe, executor, learner = Probe(bus, ("executor",)), FakeExecutor(bus), FakeLearner(bus)
     async with running(probe, executor, learner, seq):
         probe.send("teach")
@@ -511,8 +522,8 @@ async def test_node_lost_during_reproduction_faults_within_a_second(bus) -> None
 
 
 async def test_step_timeout_in_wall_time_and_in_sim_time(bus) -> None:
-    seq = SequencerNode(cfg(timeouts_s={"reproduce/pick/locate": 0.3,
-                                        "reproduce/pick/approach": 2.0}), bus)
+    seq = SequencerNode(cfg(machine={"timeouts_s": {"reproduce/pick/locate": 0.3,
+                                                     "reproduce/pick/approach": 2.0}}), bus)
     probe = Probe(bus, ("executor",))
     executor = FakeExecutor(bus, {"locate": [None], "approach": [None]})
     async with running(probe, executor, seq):
@@ -554,7 +565,9 @@ def goal_timeout(goals: list[ExecutorGoal], action: str) -> float:
 
 
 async def test_object_lost_during_transport_faults(bus) -> None:
-    seq = SequencerNode(cfg(object_lost_s=0.2), bus)
+    # Watched only where named (by default nowhere: the head camera loses the carried block).
+    seq = SequencerNode(cfg(object_lost_s=0.2, watch_object_states=["reproduce/place/transport"]),
+                        bus)
     probe = Probe(bus, ("executor",))
     executor = FakeExecutor(bus, {"transport": [None]})
     async with running(probe, executor, seq):

@@ -63,9 +63,8 @@ def _manifest(tmp: Path) -> Path:
         "sim_bridge": ["--scene", "teach"],
         "teacher": ["--demos", str(demos)],
         "learner": ["--data-dir", str(tmp / "data"), "--duration-s", "8"],
-        # As `lfd demo` runs them (see lfd/demo.py for why).
-        "sequencer": ["--demos-to-learn", "3", "--auto-reproduce", "false",
-                      "--grasp-distance-m", "0.10", "--watch-object-states", ""],
+        # As `lfd demo` runs it: its defaults (see deploy/sessions/demo.toml).
+        "sequencer": ["--machine.demos-to-learn", "3"],
     }
     lines = ["[hosts.local]", f"nodes = {list(NODES)!r}".replace("'", '"'), ""]
     for node, a in args.items():

@@ -91,7 +91,7 @@ def demo(tr: Track, start: np.ndarray, *, let_go_at: np.ndarray | None = None,
 
     hands, objects = np.array(tr.hands), np.array(tr.objects)
     d = np.linalg.norm(hands - objects, axis=1)
-    near = np.flatnonzero(d[begin:] < 0.08) + begin
+    near = np.flatnonzero(d[begin:] < SegmenterConfig().grasp_distance_m) + begin
     tr.grasps.append(int(near[0]))
     if let_go_at is None:
         tr.ends.append(contact)
