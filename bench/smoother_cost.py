@@ -100,6 +100,20 @@ def main(argv: list[str] | None = None) -> int:
         for i in range(n):
             f.update(ts[i], ys[i], one_lost, out=out)
 
+    # Per-joint factors, as `lfd run smoother --params tuned.json` runs them.
+    alphas = np.linspace(0.3, 0.8, N_JOINTS)
+    gammas = np.linspace(0.6, 0.95, N_JOINTS)
+
+    def filt_per_joint() -> None:
+        f = HoltFilter(alpha=alphas, gamma=gammas)
+        for i in range(n):
+            f.update(ts[i], ys[i], tracked, out=out)
+
+    def filt_per_joint_masked() -> None:
+        f = HoltFilter(alpha=alphas, gamma=gammas)
+        for i in range(n):
+            f.update(ts[i], ys[i], one_lost, out=out)
+
     warm = HoltFilter()
     for i in range(3):
         warm.update(ts[i], ys[i], tracked)
@@ -120,6 +134,8 @@ def main(argv: list[str] | None = None) -> int:
         ("HoltFilter.update (all tracked)", filt_copy),
         ("HoltFilter.update (all tracked, out=)", filt_out),
         ("HoltFilter.update (1 joint untracked)", filt_masked),
+        ("HoltFilter.update (per-joint factors, out=)", filt_per_joint),
+        ("HoltFilter.update (per-joint, 1 untracked)", filt_per_joint_masked),
         ("HoltFilter.forecast(k=2)", forecast),
         ("peer: plain-Python per-scalar Holt", scalar),
         ("holt_series (batch, per frame)", series),

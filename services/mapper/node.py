@@ -14,6 +14,7 @@ from services.mapper.skeleton_map import DEFAULT_W1, MapperConfig, map_frame_arm
 from services.runtime import Node, NodeConfig
 
 HAND = {"right": JOINT_INDEX["HandRight"], "left": JOINT_INDEX["HandLeft"]}
+_NO_ANGLES = np.empty(0, np.float64)  # the positions of a frame that was not mapped
 
 
 @dataclass
@@ -51,8 +52,8 @@ class MapperNodeConfig(NodeConfig):
 
 class MapperNode(Node):
     """Turns sensors/skeleton/smoothed into teach/mapped/{arm}: S0, S1, E0, E1 from the
-    teacher's arm angles (skeleton-joint mapping), W0-W2 fixed; ok=False with the reason
-    when a frame cannot be mapped."""
+    teacher's arm angles (skeleton-joint mapping), W0-W2 fixed; for a frame it cannot map,
+    no angles (ok=False, empty names and positions) and the reason."""
 
     kind = "mapper"
     Config = MapperNodeConfig
@@ -80,9 +81,13 @@ class MapperNode(Node):
             human = arm if not self.mapping.mirror else ("left" if arm == "right" else "right")
             hand = positions[HAND[human]]
             seen = states[HAND[human]] != NOT_TRACKED and bool(np.all(np.isfinite(hand)))
-            q = res.angles if res.ok and res.angles is not None else np.zeros(7)
+            # A frame that cannot be mapped goes out with no angles at all, only the reason:
+            # a placeholder target (zeros) would look like a command to whoever reads it.
+            if res.angles is not None:
+                names, q = self.names[arm], np.asarray(res.angles, np.float64)
+            else:
+                names, q = [], _NO_ANGLES
             self.out[arm].put(MappedJoints(
                 header=Header(stamp_ns=frame.header.stamp_ns, frame_id=frame.header.frame_id),
-                arm=arm, names=self.names[arm], positions=NDArray.of(np.asarray(q, np.float64)),
-                ok=res.ok, reason=res.reason,
+                arm=arm, names=names, positions=NDArray.of(q), ok=res.ok, reason=res.reason,
                 hand_position=[float(v) for v in hand] if seen else None))

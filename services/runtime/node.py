@@ -157,7 +157,10 @@ class Node:
         via_inbox = handler is None or inspect.iscoroutinefunction(handler)
         if inline and via_inbox:
             raise ValueError(f"{key_expr}: inline delivery needs a plain (not async) handler")
-        run_idle = loop.run_while_idle if inline and isinstance(loop, GatedEventLoop) else None
+        # A gated loop without the asyncio internals it lends itself with (it logged which)
+        # takes the plain hand-off below.
+        run_idle = (loop.run_while_idle if inline and isinstance(loop, GatedEventLoop)
+                    and not loop.inline_fallback else None)
         ticket: Callable[[str], int] | None = None
         queued = [0, 0]  # FIFO messages handed to the loop, and delivered of those
         if via_inbox:

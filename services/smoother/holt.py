@@ -174,19 +174,20 @@ class HoltFilter:
                 self._t_prev = t  # _last_t is filled lazily when the steady run ends
                 return self._output(out)
             # A coordinate is not finite: the paths below hold that joint as unmeasured.
-        if (self._m is not None and t >= self._t_prev
-                and getattr(y, "shape", None) == self._s.shape and self._update_held(t, y, states)):
+        if (t >= self._t_prev and getattr(y, "shape", None) == self._s.shape
+                and self._update_held(t, y, states)):
             return self._output(out)
         self._update_masked(float(t), np.asarray(y, dtype=np.float64), states)
         return self._output(out)
 
     def _update_held(self, t: float, y: np.ndarray, states: np.ndarray | None) -> bool:
         """Some joints unmeasured (an occluded hand, feet behind the table), every measured
-        one running: the fast path's product for all joints, then the unmeasured ones'
-        level and trend copied back from the other array (columns of the product are
-        independent, so their NaN touches nothing else). False, with nothing changed but
-        the lazily kept times, when a measured joint must (re)start (too few measurements,
-        or away too long): the general path does that."""
+        one running. Uniform factors: the fast path's product for all joints, then the
+        unmeasured ones' level and trend copied back from the other array (columns of the
+        product are independent, so their NaN touches nothing else). Per-joint factors: the
+        error-correction update restricted to the measured joints. False, with nothing
+        changed but the lazily kept times, when a measured joint must (re)start (too few
+        measurements, or away too long): the general path does that."""
         if states is not None:
             states = np.asarray(states)
             if states.shape != (self.n_joints,):
@@ -202,10 +203,13 @@ class HoltFilter:
             self._steady = False
         if np.count_nonzero(valid & (self._not_running | (self._last_t < t - self.max_gap))):
             return False
-        old = self._x
-        np.dot(self._m, self._z2, out=self._target)
-        self._bind(1 - self._cur)
-        np.copyto(self._x, old, where=~valid[None, :, None])
+        if self._m is not None:
+            old = self._x
+            np.dot(self._m, self._z2, out=self._target)
+            self._bind(1 - self._cur)
+            np.copyto(self._x, old, where=~valid[None, :, None])
+        else:
+            self._correct_where(self._y, valid[:, None])
         self._last_t[valid] = t
         self._fresh = valid
         self._t_prev = t
@@ -241,15 +245,8 @@ class HoltFilter:
             count[stale] = 0
         run = valid & (count >= 2)
         col = run[:, None]
-        # Same update as the fast path, restricted to running joints by ``where=``; the
-        # others (held, or initialising below) keep level and trend.
-        e = self._e
-        e.fill(0.0)
-        np.subtract(y, self._s + self._b, out=e, where=col)
-        d = self._d
-        np.multiply(self._k, e, out=d)
-        np.add(d[0], self._b, out=d[0], where=col)  # S_t = S + b + alpha*e
-        self._x += d
+        # The others (held, or initialising below) keep level and trend.
+        self._correct_where(y, col)
         init = valid & (count < 2)
         if np.count_nonzero(init):
             second = (init & (count == 1))[:, None]
@@ -265,6 +262,17 @@ class HoltFilter:
         self._t_prev = t
         self._steady = np.count_nonzero(run) == self.n_joints
         np.less(count, 2, out=self._not_running)
+
+    def _correct_where(self, y: np.ndarray, col: np.ndarray) -> None:
+        """The error-correction update (eq. 4.11-4.12) for the joints where ``col`` (J, 1) is
+        true; the others keep level and trend (their y is never read, NaN or not)."""
+        e = self._e
+        e.fill(0.0)
+        np.subtract(y, self._s + self._b, out=e, where=col)
+        d = self._d
+        np.multiply(self._k, e, out=d)
+        np.add(d[0], self._b, out=d[0], where=col)  # S_t = S + b + alpha*e
+        self._x += d
 
     def forecast(self, k: float = 1.0) -> np.ndarray:
         """k-step-ahead forecast S_t + k*b_t (eq. 4.13), e.g. k = latency / frame period.

@@ -55,8 +55,8 @@ def curve(k: int, n: int) -> np.ndarray:
 
 
 def frame(stamp: int, q: np.ndarray, ok: bool = True) -> MappedJoints:
-    return MappedJoints(header=Header(stamp_ns=stamp), arm="right", names=NAMES,
-                        positions=NDArray.of(q if ok else np.full(7, np.nan)), ok=ok,
+    return MappedJoints(header=Header(stamp_ns=stamp), arm="right", names=NAMES if ok else [],
+                        positions=NDArray.of(q if ok else np.empty(0)), ok=ok,
                         reason="" if ok else "degenerate", hand_position=[0.5, -0.2, 1.8])
 
 

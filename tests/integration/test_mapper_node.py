@@ -1,5 +1,5 @@
 """The mapper node over real Zenoh: constructed skeleton poses in, Baxter joint targets out,
-"cannot map" (never NaN) for degenerate frames, garbage survived."""
+"cannot map" with the reason and no angles for degenerate frames, garbage survived."""
 
 from __future__ import annotations
 
@@ -102,7 +102,8 @@ async def test_mapper_node_maps_poses_and_flags_degenerate_frames(bus) -> None:
         got = await probe.send(HANGING, 3_000)
         r = got["right"]
         assert not r.ok and "parallel" in r.reason
-        assert np.all(r.positions.numpy() == 0.0)  # zeros, never NaN
+        # No angles at all (not zeros, not NaN): nothing a consumer could take for a target.
+        assert r.names == [] and r.positions.numpy().shape == (0,)
         assert got["left"].ok  # the other arm still maps
         assert r.header.stamp_ns == 3_000
 
@@ -113,7 +114,7 @@ async def test_mapper_node_maps_poses_and_flags_degenerate_frames(bus) -> None:
         lost[J["HandRight"]] = np.nan
         got = await probe.send(lost, 4_000, states)
         assert not got["right"].ok and "missing" in got["right"].reason
-        assert got["right"].hand_position is None and np.isfinite(got["right"].positions.numpy()).all()
+        assert got["right"].hand_position is None and got["right"].positions.numpy().size == 0
         assert got["left"].ok
 
         assert mapper.counters.decode_errors[probe.keys.skeleton_smoothed] == 1
@@ -128,7 +129,7 @@ async def test_mapper_node_mirror_and_one_arm(bus) -> None:
                                     states=NDArray.of(np.full(N_JOINTS, TRACKED, np.uint8))))
         _, msg = await asyncio.wait_for(probe.inbox["left"].get(), 3)
         # Mirror: the robot's left arm follows the teacher's right arm, hanging here.
-        assert not msg.ok and "teacher's right" in msg.reason
+        assert not msg.ok and "teacher's right" in msg.reason and msg.names == []
         np.testing.assert_allclose(msg.hand_position, HANGING[J["HandRight"]])
         probe.pub.put(SkeletonFrame(header=Header(stamp_ns=6), positions=NDArray.of(LATERAL),
                                     states=NDArray.of(np.full(N_JOINTS, TRACKED, np.uint8))))

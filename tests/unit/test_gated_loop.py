@@ -3,16 +3,47 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 import threading
 import time
 
-from services.runtime import GatedEventLoop, run_node
+import numpy as np
+import pytest
+
+from protocol.arrays import NDArray
+from protocol.messages import Header, SkeletonFrame
+from services.runtime import BusConfig, GatedEventLoop, Node, gated_loop, run_node
+from tests.helpers import running, until
 
 
 def _in_thread(fn) -> threading.Thread:
     t = threading.Thread(target=fn, daemon=True)
     t.start()
     return t
+
+
+def _borrow_when_asleep(loop: GatedEventLoop, fn, *args) -> bool:
+    """Lend the loop to ``fn`` as soon as it sleeps (a few seconds at most): the state the
+    borrowing tests need, without guessing how long the loop takes to get there."""
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        if loop.run_while_idle(fn, *args):
+            return True
+        time.sleep(0.001)
+    return False
+
+
+def _count_wakeups(loop: GatedEventLoop) -> list[int]:
+    """Count the loop's self-pipe writes (what wakes it from ``select``) from now on."""
+    count = [0]
+    write = loop._write_to_self
+
+    def counting() -> None:
+        count[0] += 1
+        write()
+
+    loop._write_to_self = counting  # type: ignore[method-assign]
+    return count
 
 
 def test_tests_run_on_the_gated_loop() -> None:
@@ -28,27 +59,28 @@ async def test_this_test_runs_on_the_gated_loop() -> None:
 
 
 def test_borrowed_while_idle_with_the_loop_running_there() -> None:
-    async def body() -> tuple[bool, object, float]:
+    async def body() -> tuple[bool, object, int]:
         loop = asyncio.get_running_loop()
         assert isinstance(loop, GatedEventLoop)
         fut: asyncio.Future[object] = loop.create_future()
         ran: list[bool] = []
+        wakeups = _count_wakeups(loop)
 
         def inside() -> None:
             fut.set_result(asyncio.get_running_loop())  # the loop is "running" here
 
         def borrow() -> None:
-            time.sleep(0.1)  # the loop is asleep in select by now
-            ran.append(loop.run_while_idle(inside))
+            ran.append(_borrow_when_asleep(loop, inside))
 
-        t0 = time.monotonic()
         _in_thread(borrow)
-        seen = await asyncio.wait_for(fut, 5)  # woken although nothing was written to it
-        return ran == [True], seen is loop, time.monotonic() - t0
+        seen = await asyncio.wait_for(fut, 5)
+        return ran == [True], seen is loop, wakeups[0]
 
-    ok, same_loop, elapsed = run_node(body())
+    ok, same_loop, wakeups = run_node(body())
     assert ok and same_loop
-    assert elapsed < 1.0
+    # The borrowed run scheduled the future's callbacks, so it woke the loop itself (the
+    # loop would otherwise sleep on until wait_for's 5 s timer).
+    assert wakeups == 1
 
 
 def test_refused_while_the_loop_is_busy() -> None:
@@ -71,22 +103,25 @@ def test_refused_while_the_loop_is_busy() -> None:
 
 
 def test_a_timer_set_while_borrowed_wakes_the_loop() -> None:
-    """The loop sleeps with a 5 s timeout; a 50 ms timer set from the borrowed loop must
-    fire on time, not after the sleep."""
+    """The loop sleeps with a 5 s timeout; a timer set from the borrowed loop must wake it
+    (so that it sleeps only until the new timer), not wait for that sleep to end."""
 
-    async def body() -> float:
+    async def body() -> tuple[bool, int, str]:
         loop = asyncio.get_running_loop()
-        fut: asyncio.Future[float] = loop.create_future()
+        fut: asyncio.Future[str] = loop.create_future()
+        lent: list[bool] = []
+        wakeups = _count_wakeups(loop)
 
         def borrow() -> None:
-            time.sleep(0.1)
-            assert loop.run_while_idle(loop.call_later, 0.05, fut.set_result, time.monotonic())
+            lent.append(_borrow_when_asleep(loop, loop.call_later, 0.05, fut.set_result, "fired"))
 
         _in_thread(borrow)
-        t0 = await asyncio.wait_for(fut, 5)
-        return time.monotonic() - t0
+        fired = await asyncio.wait_for(fut, 5)
+        return lent == [True], wakeups[0], fired
 
-    assert run_node(body()) < 1.0
+    lent, wakeups, fired = run_node(body())
+    assert lent and fired == "fired"
+    assert wakeups == 1  # the timer heap grew during the borrowed run: the loop was woken
 
 
 def test_never_overlaps_loop_code() -> None:
@@ -147,3 +182,81 @@ def test_never_borrowed_in_debug_mode() -> None:
         return ran
 
     assert run_node(body()) == [False]
+
+
+# --------------------------------------------------------------------------- the fallback
+
+class _Source(Node):
+    kind = "gated_source"
+    outputs = ("skeleton_raw",)
+
+    async def setup(self) -> None:
+        self.pub = self.publisher(self.keys.skeleton_raw)
+
+
+class _InlineSink(Node):
+    """An inline subscriber that notes which thread ran each message."""
+
+    kind = "gated_sink"
+    inputs = ("skeleton_raw",)
+
+    async def setup(self) -> None:
+        self.got: list[tuple[int, int]] = []  # (stamp, thread ident)
+        self.subscribe(self.keys.skeleton_raw, self.on_frame, delivery="fifo", inline=True)
+
+    def on_frame(self, key: str, frame: SkeletonFrame) -> None:
+        self.got.append((frame.header.stamp_ns, threading.get_ident()))
+
+
+def _relay(bus: BusConfig, n: int = 5) -> tuple[list[int], set[int], int]:
+    """Send ``n`` frames, one at a time, to an inline subscriber on a fresh gated loop:
+    the stamps it got, the threads that ran its handler and the loop's thread."""
+
+    async def body() -> tuple[list[int], set[int], int]:
+        source, sink = _Source(bus=bus), _InlineSink(bus=bus)
+        async with running(source, sink, settle_s=0.0):
+            for i in range(n):
+                source.pub.put(SkeletonFrame(header=Header(stamp_ns=i + 1),
+                                             positions=NDArray.of(np.zeros((25, 3))),
+                                             states=NDArray.of(np.full(25, 2, np.uint8))))
+                # One at a time, so the loop is asleep (the inline case) when each arrives.
+                assert await until(lambda i=i: len(sink.got) > i), f"frame {i + 1} never arrived"
+        return [s for s, _ in sink.got], {t for _, t in sink.got}, threading.get_ident()
+
+    return run_node(body())
+
+
+def test_missing_internals_are_named() -> None:
+    assert gated_loop.missing_internals(GatedEventLoop()) == []
+    assert gated_loop.missing_internals(object()) == [
+        "loop._ready", "loop._scheduled", "loop._write_to_self"]
+
+
+def test_without_the_internals_inline_falls_back_to_the_hand_off(
+        monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture, bus: BusConfig) -> None:
+    """A Python whose asyncio lacks a private function the loop lends itself with: the loop
+    says so (flag and one WARNING naming it), is never lent, and an inline subscription
+    still gets every message, handed to the loop's thread."""
+    monkeypatch.setattr(gated_loop, "_set_running_loop", None)
+    monkeypatch.setattr(gated_loop, "_warned_fallback", False)
+    caplog.set_level(logging.WARNING, logger="lfd")
+    loop = GatedEventLoop()
+    try:
+        assert loop.inline_fallback == "asyncio.events._set_running_loop"
+        assert not loop.run_while_idle(lambda: None)
+    finally:
+        loop.close()
+    stamps, threads, loop_thread = _relay(bus)  # a second fallback loop: no second warning
+    assert stamps == [1, 2, 3, 4, 5]
+    assert threads == {loop_thread}  # every message came through call_soon_threadsafe
+    warnings = [r.getMessage() for r in caplog.records
+                if r.levelno == logging.WARNING and "asyncio internals" in r.getMessage()]
+    assert len(warnings) == 1 and "asyncio.events._set_running_loop" in warnings[0]
+
+
+def test_with_the_internals_inline_runs_on_zenohs_thread(bus: BusConfig) -> None:
+    """The control for the fallback test: the same relay on a complete loop runs the handler
+    on Zenoh's thread (the loop asleep), so that test's thread check can tell the two apart."""
+    stamps, threads, loop_thread = _relay(bus)
+    assert stamps == [1, 2, 3, 4, 5]
+    assert threads - {loop_thread}, "no message was run inline"

@@ -287,10 +287,14 @@ def test_property_masked_path_matches_reference(seed, alpha, gamma, lost):
     assert not math.isnan(float(out[-1, 1, 0]))
 
 
-def test_held_path_agrees_with_the_general_path():
-    """Frames with some joints unmeasured take the held path (one product, held joints put
-    back) once every joint runs; the general masked path must give the same, including
-    joints that come back after more than max_gap (which restart)."""
+@pytest.mark.parametrize("per_joint", [False, True], ids=["uniform", "per-joint"])
+def test_held_path_agrees_with_the_general_path(per_joint):
+    """Frames with some joints unmeasured take the held path (uniform factors: one product,
+    held joints put back; per-joint: the update restricted to measured joints) once every
+    joint runs; the general masked path must give the same, including joints that come
+    back after more than max_gap (which restart)."""
+    factors = ({"alpha": np.linspace(0.2, 0.9, N_JOINTS), "gamma": np.linspace(0.95, 0.5, N_JOINTS)}
+               if per_joint else {})
     rng = np.random.default_rng(3)
     n = 300
     t = np.arange(n) / 30.0
@@ -299,7 +303,8 @@ def test_held_path_agrees_with_the_general_path():
     y[rng.random((n, N_JOINTS)) < 0.03, 0] = np.nan
     states[100:125, 4] = NOT_TRACKED  # 0.8 s away: a restart when it comes back
     states[:, 20] = NOT_TRACKED  # never seen (a foot behind the table)
-    fast, general = HoltFilter(), HoltFilter()
+    fast, general = HoltFilter(**factors), HoltFilter(**factors)
+    assert (fast._m is None) == per_joint
     general._update_held = lambda *args: False  # type: ignore[method-assign]
     taken = []
     held = fast._update_held

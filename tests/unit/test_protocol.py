@@ -108,7 +108,10 @@ STRATEGIES: dict[type, st.SearchStrategy] = {
         m.ObjectPose, name=names, position=vec(3), orientation=vec(4)), max_size=3)),
     m.MappedJoints: st.builds(m.MappedJoints, header=headers, arm=st.just("right"),
                               names=st.just(["a", "b", "c", "d"]), positions=arrays((4,)),
-                              ok=st.booleans(), reason=st.text(), hand_position=st.none() | vec(3)),
+                              hand_position=st.none() | vec(3))
+    | st.builds(m.MappedJoints, header=headers, arm=st.just("right"), names=st.just([]),
+                positions=arrays((0,)), ok=st.just(False), reason=st.text(min_size=1),
+                hand_position=st.none() | vec(3)),
     m.SegmentEvent: st.builds(m.SegmentEvent, header=headers,
                               event=st.sampled_from(["start", "end", "abort"]), demo_id=names,
                               reason=st.text(), start_stamp_ns=st.integers(0, 2**62),

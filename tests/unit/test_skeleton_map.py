@@ -12,9 +12,12 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from protocol import codec
+from protocol.arrays import NDArray
 from protocol.baxter import LOWER, UPPER, forward_kinematics
 from protocol.kinect import INFERRED, JOINT_INDEX, N_JOINTS, NOT_TRACKED, TRACKED
 from protocol.kinect_csv import read_kinect_csv, shared_data_dir
+from protocol.messages import MappedJoints
 from services.mapper.skeleton_map import (
     DEFAULT_W1,
     MapperConfig,
@@ -543,6 +546,24 @@ def test_config_validation():
         map_batch(np.zeros((3, 24, 3)))
     with pytest.raises(ValueError):
         map_frame(np.zeros((25, 3)), np.zeros(3))
+
+
+def test_mapped_joints_of_an_unmapped_frame_carry_no_angles():
+    """The wire result of a frame that could not be mapped: no names, no positions, a reason.
+    Angles with ok=False (the old zeros), or ok=False without a reason, are refused."""
+    names = ["right_s0", "right_s1"]
+    failed = MappedJoints(arm="right", names=[], positions=NDArray.of(np.empty(0)), ok=False,
+                          reason="upper arm parallel to the body axis")
+    assert codec.decode(codec.encode(failed), MappedJoints) == failed
+    with pytest.raises(ValueError, match="no joint angles"):
+        MappedJoints(arm="right", names=names, positions=NDArray.of(np.zeros(2)), ok=False,
+                     reason="why")
+    with pytest.raises(ValueError, match="needs a reason"):
+        MappedJoints(arm="right", names=[], positions=NDArray.of(np.empty(0)), ok=False)
+    with pytest.raises(ValueError, match="needs joint names"):
+        MappedJoints(arm="right", names=[], positions=NDArray.of(np.empty(0)))
+    with pytest.raises(ValueError, match="NaN"):
+        MappedJoints(arm="right", names=names, positions=NDArray.of([0.0, math.nan]))
 
 
 # --- real recordings -------------------------------------------------------------------------

@@ -14,6 +14,8 @@ from lfd import smoother_commands as smooth_commands
 from protocol.baxter import LOWER, UPPER
 from protocol.kinect import JOINT_INDEX, N_JOINTS, TRACKED
 from protocol.kinect_csv import read_kinect_csv, shared_data_dir, write_kinect_csv
+from services.runtime import config as cfg
+from services.smoother.node import SmootherConfig
 
 J = JOINT_INDEX
 
@@ -142,6 +144,82 @@ def test_tune_smoother_json_table_and_plot(tmp_path, capsys):
     assert 0.01 <= hand["balanced"]["alpha"] <= 0.95
     assert 0.01 <= hand["balanced"]["gamma"] <= 0.95
     assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_tuned_json_deploys_as_per_joint_factors(tmp_path, capsys):
+    """`lfd tune-smoother --json` output is what the smoother's `params` reads: the tuned
+    joints get the chosen criterion's optimum, the others keep the global factors."""
+    src = tmp_path / "in.csv"
+    synthetic_recording(src, n=90)
+    js = tmp_path / "t.json"
+    assert run("tune-smoother", str(src), "--joints", "HandRight", "ElbowRight",
+               "--step", "0.05", "--json", str(js), "--quiet") == 0
+    capsys.readouterr()
+    doc = json.loads(js.read_text())
+    c = SmootherConfig(alpha=0.5, gamma=0.7, params=str(js))
+    assert c.joints == {j: {"alpha": doc[j]["balanced"]["alpha"],
+                            "gamma": doc[j]["balanced"]["gamma"]}
+                        for j in ("HandRight", "ElbowRight")}
+    alpha, gamma = c.factor_arrays()
+    assert alpha[J["HandRight"]] == doc["HandRight"]["balanced"]["alpha"]
+    assert gamma[J["ElbowRight"]] == doc["ElbowRight"]["balanced"]["gamma"]
+    others = np.ones(N_JOINTS, bool)
+    others[[J["HandRight"], J["ElbowRight"]]] = False
+    assert (alpha[others] == 0.5).all() and (gamma[others] == 0.7).all()
+    # Another criterion, and an explicit per-joint entry over the file's.
+    c = SmootherConfig(params=str(js), params_criterion="forecast_mse.global",
+                       joints={"HandRight": {"gamma": 0.9}, "Head": {"alpha": 0.2}})
+    assert c.joints["HandRight"] == {"alpha": doc["HandRight"]["forecast_mse"]["global"]["alpha"],
+                                     "gamma": 0.9}
+    assert c.joints["Head"] == {"alpha": 0.2}
+    assert c.factor_arrays()[1][J["Head"]] == c.gamma  # gamma not given for Head: global
+
+
+def test_smoother_config_per_joint_from_toml_and_command_line(tmp_path):
+    toml = tmp_path / "s.toml"
+    toml.write_text("[smoother]\nalpha = 0.5\n[smoother.joints.HandRight]\n"
+                    "alpha = 0.78\ngamma = 0.885\n")
+    c = cfg.load(SmootherConfig, toml, "smoother")
+    assert c.alpha == 0.5 and c.joints == {"HandRight": {"alpha": 0.78, "gamma": 0.885}}
+    alpha, gamma = c.factor_arrays()
+    assert alpha[J["HandRight"]] == 0.78 and gamma[J["HandRight"]] == 0.885
+    assert alpha[J["HandLeft"]] == 0.5 and gamma[J["HandLeft"]] == c.gamma
+    c = cfg.load(SmootherConfig, toml, "smoother", {"joints": "HandLeft.gamma=0.6"})
+    assert c.joints == {"HandLeft": {"gamma": 0.6}}  # the flag replaces the table
+
+
+@pytest.mark.parametrize(("table", "message"), [
+    ({"joints": {"Hand": {"alpha": 0.7}}}, "unknown joint 'Hand'; valid joints: SpineBase"),
+    ({"joints": {"HandRight": {"alpah": 0.7}}}, "joints.HandRight: unknown field.*alpah"),
+    ({"joints": {"HandRight": {"alpha": 1.5}}}, r"joints.HandRight.alpha must be in \(0, 1\]"),
+    ({"joints": {"HandRight": {"gamma": 0.0}}}, r"joints.HandRight.gamma must be in \(0, 1\]"),
+    ({"joints": "HandRight=0.7"}, "not JOINT.alpha=V"),
+    ({"joints": "HandRight.alpha=x"}, "joints.HandRight.alpha must be a number"),
+    ({"alpha": 0.0}, r"alpha must be in \(0, 1\]"),
+    ({"params_criterion": "best"}, "params_criterion must be one of balanced"),
+    ({"params": "/no/such/tuned.json"}, "cannot read smoother params /no/such/tuned.json"),
+])
+def test_smoother_config_refuses_bad_factors(table, message):
+    with pytest.raises(cfg.ConfigError, match=message):
+        cfg.build(SmootherConfig, table)
+
+
+@pytest.mark.parametrize(("doc", "message"), [
+    ({"HandRigt": {"balanced": {"alpha": 0.5, "gamma": 0.5}}}, "unknown joint 'HandRigt'"),
+    ({"HandRight": {"forecast_mse": {}}}, "joint HandRight has no balanced alpha and gamma"),
+    ({"HandRight": {"balanced": {"alpha": 2.0, "gamma": 0.5}}}, "HandRight.alpha must be in"),
+    ({"_meta": {}}, "no joints in it"),
+    ([1, 2], "want a JSON object of joints"),
+])
+def test_params_file_refused_by_name(tmp_path, doc, message):
+    js = tmp_path / "tuned.json"
+    js.write_text(json.dumps(doc))
+    with pytest.raises(cfg.ConfigError, match=message) as err:
+        cfg.build(SmootherConfig, {"params": str(js)})
+    assert str(js) in str(err.value)  # the file is named
+    js.write_text("{not json")
+    with pytest.raises(cfg.ConfigError, match="is not valid JSON"):
+        cfg.build(SmootherConfig, {"params": str(js)})
 
 
 def test_map_writes_angles_and_reports_failures(tmp_path, capsys):
