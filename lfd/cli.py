@@ -309,6 +309,7 @@ def cmd_describe(args: argparse.Namespace) -> int:
                   f"since {_local_time(info.started_ns)}")
             print(f"  inputs:  {', '.join(info.inputs) or '-'}")
             print(f"  outputs: {', '.join(info.outputs) or '-'}")
+            print(f"  delivery: {info.delivery or '-'}")
             for line in _config_lines(row["config"]):
                 print(line)
     for err in errors:

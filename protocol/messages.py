@@ -448,6 +448,10 @@ class NodeInfo(Message):
     inputs: list[str] = msgspec.field(default_factory=list)  # key template names (protocol/keys.py)
     outputs: list[str] = msgspec.field(default_factory=list)
     config_json: str = ""  # the node's config dataclass, field -> value, as a JSON object
+    # How Zenoh callbacks reach the node's loop: "inline" (the gated loop lends itself while
+    # asleep), "hand-off" (call_soon_threadsafe), or "hand-off (...)" naming the asyncio
+    # internals the gated loop found missing and fell back from.
+    delivery: str = ""
 
 
 # Every message type by name, for `lfd pub`, the recorder and schema export.

@@ -398,7 +398,17 @@ class Node:
         return NodeInfo(node=self.name, kind=self.kind, pid=os.getpid(), host=socket.gethostname(),
                         started_ns=self._started_ns, inputs=list(self.inputs),
                         outputs=list(self.outputs),
-                        config_json=json.dumps(dataclasses.asdict(self.config), default=str))
+                        config_json=json.dumps(dataclasses.asdict(self.config), default=str),
+                        delivery=self._delivery())
+
+    def _delivery(self) -> str:
+        """How Zenoh callbacks reach this node's loop (NodeInfo.delivery)."""
+        loop = self.loop
+        if not isinstance(loop, GatedEventLoop):
+            return "hand-off"
+        if loop.inline_fallback:
+            return f"hand-off (gated loop unavailable: missing {loop.inline_fallback})"
+        return "inline"
 
     def _serve_info(self, key_expr: str, parameters: str) -> list[tuple[str, Message]]:
         return [(self.keys.info(self.name), self.describe())]

@@ -260,3 +260,23 @@ def test_with_the_internals_inline_runs_on_zenohs_thread(bus: BusConfig) -> None
     stamps, threads, loop_thread = _relay(bus)
     assert stamps == [1, 2, 3, 4, 5]
     assert threads - {loop_thread}, "no message was run inline"
+
+
+def _delivery_of_a_running_node(bus: BusConfig) -> str:
+    async def body() -> str:
+        sink = _InlineSink(bus=bus)
+        async with running(sink, settle_s=0.0):
+            return sink.describe().delivery
+
+    return run_node(body())
+
+
+def test_a_node_tells_lfd_describe_how_its_messages_arrive(
+        monkeypatch: pytest.MonkeyPatch, bus: BusConfig) -> None:
+    """NodeInfo.delivery: "inline" on a complete gated loop; on the fallback it names what
+    was missing, so the weaker path shows on the bus and not only in one log line."""
+    assert _delivery_of_a_running_node(bus) == "inline"
+    monkeypatch.setattr(gated_loop, "_set_running_loop", None)
+    monkeypatch.setattr(gated_loop, "_warned_fallback", False)
+    assert _delivery_of_a_running_node(bus) == (
+        "hand-off (gated loop unavailable: missing asyncio.events._set_running_loop)")
