@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -36,6 +35,7 @@ import numpy as np
 
 from protocol.arrays import NDArray
 from protocol.messages import FitReport, SkillModel
+from services.runtime.files import atomic_write
 
 DEFAULT_STATES = 5
 MAX_ITER = 100
@@ -156,19 +156,9 @@ class GMMParams:
 
     def save(self, path: str | os.PathLike[str], skill: str = "") -> None:
         """Write MODEL.json atomically (temp file in the same directory, then rename)."""
-        path = Path(path)
         # msgspec writes floats in shortest round-trip form, so the file reloads exactly.
         body = msgspec.json.format(msgspec.json.encode(self.to_json_obj(skill)), indent=1)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(body + b"\n")
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic_write(Path(path), body + b"\n")
 
     @classmethod
     def from_json_obj(cls, obj: Any, where: str = "model") -> GMMParams:
