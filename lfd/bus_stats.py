@@ -3,7 +3,7 @@
 What a person running the daemons asks first: is the skeleton arriving at 30 Hz, do joint
 states come every 10 ms or in bursts, did anything get lost between a publisher and here,
 how old is a message when it arrives. This module is the pure part (arrival times and payloads
-in, figures out); ``lfd stats`` in lfd/cli.py subscribes and prints.
+in, figures out); ``lfd stats`` in lfd/bus_tools.py subscribes and prints.
 
 Losses come from the headers: every typed publisher numbers its messages (``header.seq``,
 1, 2, 3, ... per publisher), so a jump from 41 to 44 means two messages never arrived here

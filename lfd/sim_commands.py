@@ -28,7 +28,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_skeleton_replay(args: argparse.Namespace) -> int:
-    from lfd.cli import bus_from_args
+    from lfd.bus_flags import bus_from_args
     from services.runtime import run_node
     from sim_bridge.skeleton_replay import SkeletonReplayConfig, SkeletonReplayNode
 
@@ -49,7 +49,7 @@ def cmd_skeleton_replay(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from lfd.cli import add_bus_flags
+    from lfd.bus_flags import add_bus_flags
 
     p = sub.add_parser(
         "sim", help="run, picture or film the simulated Baxter (MuJoCo, no bus)",

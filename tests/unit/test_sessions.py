@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 
 from lfd import teach
-from lfd.cli import add_bus_flags, manifest_specs
+from lfd.bus_flags import add_bus_flags
+from lfd.cli import manifest_specs
 from lfd.demo import DEMO_SESSION, Demo, DemoOptions
 from services.runtime import NodeConfig
 from services.runtime import config as cfg
@@ -114,7 +115,7 @@ def test_demo_nodes_read_the_demo_session(tmp_path: Path) -> None:
 
 
 def test_describe_prints_each_section_as_an_indented_block() -> None:
-    from lfd.cli import _config_lines
+    from lfd.bus_tools import _config_lines
 
     config = json.loads(json.dumps(dataclasses.asdict(teach.sequencer_config(teach.TeachOptions()))))
     lines = _config_lines(config)
