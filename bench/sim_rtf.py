@@ -21,7 +21,9 @@ and publishing on a real Zenoh session on loopback), as fast as possible, agains
   * moving, cameras off, with no subscriber (nobody else on the bus: Zenoh drops the
     messages at the source),
   * moving with the default cameras (head RGB-D 15 Hz 320x240, wrists RGB 5 Hz 160x120),
-and a paced 1.0x run with default cameras: the real-time factor it holds, and the latency
+and a paced 1.0x run with default cameras: the real-time factor it holds (and its clock
+messages report), the rates of joint states, endpoints and clock (held to 0.9-1.1x and
+75-125 Hz: wall-clock checks that live here, not in the tests), and the latency
 from a JointCommand put (by a probe node in this process) to the first joint state that
 shows the arm moving (tick quantisation and rendering included).
 The bridge's overhead is given two ways: the best steps/s over the rounds against the peer's
@@ -69,6 +71,11 @@ HEAD_HZ, WRIST_HZ = 15.0, 5.0
 CAM_W, CAM_H = 320, 240
 TARGET_OVERHEAD = 0.20
 TARGET_RTF_CAMERAS = 1.0
+# Paced at 1.0x (as deployed): the real-time factor it holds, its own and the one its clock
+# messages report, and the rates of joint states, both endpoints and the clock (100 Hz in
+# sim time). Asserted here, not in tests/integration/test_sim_bridge_node.py (wall clock).
+TARGET_PACED_RTF = (0.9, 1.1)
+TARGET_PACED_HZ = (75.0, 125.0)
 BRIDGE_WRIST_W, BRIDGE_WRIST_H = 160, 120  # the bridge's default wrist image size
 
 
@@ -220,13 +227,23 @@ def bridge_run(cfg: SimBridgeConfig, port: int) -> dict[str, float]:
 
 class _Probe(Node):
     kind = "bench_probe"
-    inputs = ("joint_states",)
+    inputs = ("joint_states", "endpoint", "clock")
     outputs = ("cmd_joints",)
 
     async def setup(self) -> None:
-        self.cmd = self.publisher(self.keys.cmd_joints("right"))
+        k = self.keys
+        self.cmd = self.publisher(k.cmd_joints("right"))
         self.arrivals: list[tuple[float, float]] = []  # (wall time, |v s0|)
-        self.subscribe(self.keys.joint_states, self._on_state, delivery="fifo")
+        self.subscribe(k.joint_states, self._on_state, delivery="fifo")
+        self.counts: dict[str, int] = {}
+        self.clock_rtf: list[float] = []  # the real-time factor each clock message reports
+        for expr in (k.joint_states, k.pattern("endpoint"), k.clock):
+            self.subscribe_raw(expr, self._count)
+        self.subscribe(k.clock, lambda key, msg: self.clock_rtf.append(msg.real_time_factor),
+                       delivery="fifo")
+
+    def _count(self, key: str, payload: bytes) -> None:
+        self.counts[key] = self.counts.get(key, 0) + 1
 
     def _on_state(self, key: str, msg) -> None:
         self.arrivals.append((time.perf_counter(), abs(float(msg.velocity.numpy()[0]))))
@@ -247,6 +264,8 @@ async def _paced_latency(scene: str, port: int, trials: int) -> dict[str, object
     names = list(baxter.arm_joint_names("right"))
     q = np.array([0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0])
     lat = []
+    counts0, t_counts0 = dict(probe.counts), time.perf_counter()
+    probe.clock_rtf.clear()
     for i in range(trials):
         q = q.copy()
         q[0] = 0.05 if i % 2 == 0 else -0.05
@@ -258,12 +277,23 @@ async def _paced_latency(scene: str, port: int, trials: int) -> dict[str, object
         if moving:
             lat.append(1000.0 * (moving[0] - t0))
     t_wall = time.perf_counter()
+    k = probe.keys
+    rates_hz = {k.relative(key): (probe.counts.get(key, 0) - counts0.get(key, 0)) / (t_wall - t_counts0)
+                for key in (k.joint_states, k.endpoint("right"), k.endpoint("left"), k.clock)}
+    clock_rtf = float(np.median(probe.clock_rtf)) if probe.clock_rtf else float("nan")
     for node in (probe, bridge):
         node.stop()
     await asyncio.gather(*tasks)
     st = bridge.stats
     return {"latency_ms": lat, "rtf": st["rtf"], "sim_s": st["steps"] * 1e-3, "wall_s": st["wall_s"],
-            "trials": trials, "unix_end": t_wall}
+            "trials": trials, "unix_end": t_wall, "rates_hz": rates_hz, "clock_rtf": clock_rtf}
+
+
+def paced_ok(p: dict) -> bool:
+    """The paced run holds real time, says so on its clock, and publishes at 100 Hz."""
+    lo, hi = TARGET_PACED_RTF
+    return (lo < p["rtf"] < hi and lo < p["clock_rtf"] < hi
+            and all(TARGET_PACED_HZ[0] <= r <= TARGET_PACED_HZ[1] for r in p["rates_hz"].values()))
 
 
 # Bridge cases compared with a peer run just before them: (bridge case, peer case).
@@ -371,7 +401,7 @@ def bridge_bench(scene: str, seconds: float, repeats: int, trials: int) -> dict[
             "seconds": seconds, "repeats": repeats, "runs": res}
 
 
-def print_bridge(b: dict) -> tuple[bool, bool]:
+def print_bridge(b: dict) -> tuple[bool, bool, bool]:
     print(f"\nsim_bridge node vs bare mj_step and Simulator - {b['seconds']:g} s simulated per case, "
           f"{b['repeats']} interleaved rounds, load {os.getloadavg()[0]:.2f}")
     print(f"{'case':<44}{'steps/s':>9}{'best':>9}{'RTF':>7}{'CPU us/step':>13}{'sim thread':>12}"
@@ -409,10 +439,15 @@ def print_bridge(b: dict) -> tuple[bool, bool]:
         print(f"paced 1.0x with default cameras: held {p['rtf']:.3f}x over {p['sim_s']:.1f} s; "
               f"command -> joint state showing motion: median {np.median(lat):.1f} ms, "
               f"max {lat.max():.1f} ms ({lat.size}/{p['trials']} trials)")
+    ok_paced = paced_ok(p)
+    rates = ", ".join(f"{key} {hz:.0f}" for key, hz in p["rates_hz"].items())
+    print(f"paced 1.0x: real-time factor {p['rtf']:.3f} (its clock says {p['clock_rtf']:.3f}; "
+          f"target {TARGET_PACED_RTF[0]:g}-{TARGET_PACED_RTF[1]:g}); rates {rates} Hz (target "
+          f"{TARGET_PACED_HZ[0]:.0f}-{TARGET_PACED_HZ[1]:.0f}): {'PASS' if ok_paced else 'FAIL'}")
     heard = b["listener"]
     print(f"listener process received {sum(heard['counts'].values())} messages, "
           f"{heard['bytes'] / 2**20:.0f} MiB, on {len(heard['counts'])} keys")
-    return ok_overhead, ok_rtf
+    return ok_overhead, ok_rtf, ok_paced
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -437,7 +472,7 @@ def main(argv: list[str] | None = None) -> int:
         ok = print_bridge(b)
         _write(Path(args.out or results / "sim_rtf_bridge.json"), {
             "bench": "sim_rtf --only-bridge", "scene": args.scene, "bridge": _bridge_json(b),
-            "pass": {"bridge_overhead": ok[0], "bridge_rtf_default_cameras": ok[1]},
+            "pass": {"bridge_overhead": ok[0], "bridge_rtf_default_cameras": ok[1], "paced": ok[2]},
             "machine": _machine(), "unix_time": time.time()})
         return 0 if all(ok) else 1
 
@@ -506,7 +541,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{'PASS' if ok_rtf else 'FAIL'}")
 
     bridge = bridge_bench(args.scene, args.bridge_seconds, args.bridge_repeats, args.latency_trials)
-    ok_bridge_overhead, ok_bridge_rtf = print_bridge(bridge)
+    ok_bridge_overhead, ok_bridge_rtf, ok_paced = print_bridge(bridge)
 
     result = {
         "bench": "sim_rtf", "scene": args.scene, "sim_seconds": args.seconds, "repeats": args.repeats,
@@ -515,13 +550,14 @@ def main(argv: list[str] | None = None) -> int:
         "overhead": overhead, "rtf_default_cameras": rtf_cams,
         "targets": {"overhead_max": TARGET_OVERHEAD, "rtf_default_cameras_min": TARGET_RTF_CAMERAS},
         "pass": {"overhead": ok_overhead, "rtf_default_cameras": ok_rtf,
-                 "bridge_overhead": ok_bridge_overhead, "bridge_rtf_default_cameras": ok_bridge_rtf},
+                 "bridge_overhead": ok_bridge_overhead, "bridge_rtf_default_cameras": ok_bridge_rtf,
+                 "paced": ok_paced},
         "bridge": _bridge_json(bridge),
         "machine": _machine(),
         "unix_time": time.time(),
     }
     _write(Path(args.out or results / "sim_rtf.json"), result)
-    return 0 if ok_overhead and ok_rtf and ok_bridge_overhead and ok_bridge_rtf else 1
+    return 0 if ok_overhead and ok_rtf and ok_bridge_overhead and ok_bridge_rtf and ok_paced else 1
 
 
 def _bridge_json(b: dict) -> dict:

@@ -33,5 +33,7 @@ def bus(port: int) -> BusConfig:
 def kinect_dir() -> Path:
     data = shared_data()
     if data is None or not (data / "kinect-gestures").is_dir():
-        pytest.skip("real Kinect recordings not found: set LFD_SHARED_DIR or place ../shared/data")
+        why = "real Kinect recordings not found: set LFD_SHARED_DIR or place ../shared/data"
+        print(f"skip reason: {why}")
+        pytest.skip(why)
     return data / "kinect-gestures"

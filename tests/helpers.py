@@ -27,6 +27,17 @@ async def until(pred: Callable[[], object], timeout: float = 5.0) -> bool:
     return bool(pred())
 
 
+def until_sync(pred: Callable[[], object], timeout: float = 5.0, step: float = 0.05) -> bool:
+    """``until`` for a test off the event loop (processes, files): polls ``pred`` every
+    ``step`` s until it is true or ``timeout`` s pass; its last value."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(step)
+    return bool(pred())
+
+
 @contextlib.asynccontextmanager
 async def running(*nodes: Node, settle_s: float = 0.3) -> AsyncIterator[list[asyncio.Task]]:
     """Run nodes as tasks; always stop them, even when the test body fails."""

@@ -29,7 +29,7 @@ from services.executor.node import ExecutorConfig, ExecutorNode
 from services.perception.node import PerceptionNode
 from services.runtime import BusConfig, Node
 from sim_bridge.scene import MODELS_DIR, SCENES
-from tests.helpers import REPO, running
+from tests.helpers import REPO, running, until
 
 STEPS = ["locate", "approach", "descend", "grasp", "lift", "transport", "align", "insert",
          "release", "retreat"]
@@ -129,7 +129,9 @@ async def test_reproduction_seats_a_on_b_under_the_force_guard(bus, seed: int) -
                 insert_forces = [f for _, f in seq.forces]
             if not res.success:
                 break
-        await asyncio.sleep(0.5)  # the released block settles; truth arrives
+        # The released block settles for 0.5 s of sim time (the stamps); truth arrives.
+        settled_ns = seq.forces[-1][0] + 500_000_000
+        assert await until(lambda: seq.forces[-1][0] >= settled_ns, 30)
         dz = seq.pose("block_a")[2] - seq.pose("block_b")[2]
         dxy = np.linalg.norm(seq.pose("block_a")[:2] - seq.pose("block_b")[:2])
         sim_s = (seq.forces[-1][0] - seq.forces[0][0]) * 1e-9

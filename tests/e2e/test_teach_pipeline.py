@@ -119,7 +119,7 @@ class ClockAndProbe(Node):
 async def test_teacher_node_paces_and_stamps_by_the_sim_clock(bus) -> None:
     from protocol.messages import Clock, Header
     from sim_bridge.teacher_node import TeacherNode, TeacherNodeConfig
-    from tests.helpers import running
+    from tests.helpers import running, until
 
     probe = ClockAndProbe(bus=bus)
     teacher = TeacherNode(TeacherNodeConfig(demos=1, seed=3, clock_wait_s=5.0), bus)
@@ -133,7 +133,10 @@ async def test_teacher_node_paces_and_stamps_by_the_sim_clock(bus) -> None:
         for k in range(1, 301):
             probe.clock_out.put(Clock(header=Header(stamp_ns=t0 + k * 10_000_000)))
             await asyncio.sleep(0.0025)
-        await asyncio.sleep(0.3)
+        # The teacher at the last tick, and its frames up to it at the probe.
+        key = probe.keys.skeleton_raw
+        assert await until(lambda: teacher._clock_ns == t0 + 300 * 10_000_000
+                           and probe.counters.msgs_in.get(key, 0) >= teacher.frames_published, 10)
     frames = []
     while not probe.frames._queue.empty():
         frames.append(probe.frames._queue.get_nowait()[1])
@@ -188,7 +191,7 @@ async def test_sequencer_pairs_frames_and_detections_by_stamp(bus) -> None:
         TeacherConfig,
     )
     from statemachine.node import SequencerNode
-    from tests.helpers import running
+    from tests.helpers import running, until
 
     teacher = Teacher(config=TeacherConfig(noise=False, seed=2), demos=2)
     frames = teacher.frames()
@@ -205,10 +208,9 @@ async def test_sequencer_pairs_frames_and_detections_by_stamp(bus) -> None:
                                 camera_orientation=list(HEAD_CAMERA_ORIENTATION))
 
     async with running(seq, probe, settle_s=0.3):
-        for _ in range(100):
-            if any(s.startswith("teach") for s in probe.states):
-                break
-            probe.cmd_out.put(TaskCommand(command="teach"))
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not any(s.startswith("teach") for s in probe.states):
+            probe.cmd_out.put(TaskCommand(command="teach"))  # again until it is taken
             await asyncio.sleep(0.1)
         late: ObjectDetections | None = None  # the camera's latest, sent one frame late
         for i, f in enumerate(frames):
@@ -223,7 +225,11 @@ async def test_sequencer_pairs_frames_and_detections_by_stamp(bus) -> None:
                 late = detection(stamp, f.block_base)
             # Paced: the sequencer's loop must keep up with both streams.
             await asyncio.sleep(0.003)
-        await asyncio.sleep(1.0)
+        # Every frame taken in, both demos cut, learning asked for.
+        key = seq.keys.skeleton_smoothed
+        assert await until(lambda: seq.counters.snapshot()[0].get(key) == len(frames)
+                           and probe.segments._queue.qsize() >= 4
+                           and probe.states[-1:] == ["learn"], 20)
     events = []
     while not probe.segments._queue.empty():
         events.append(probe.segments._queue.get_nowait()[1])
@@ -249,10 +255,11 @@ async def test_the_operator_gives_up_once_the_teacher_has_finished(bus) -> None:
     op = teach.TeachOperator(2, timeout_s=60.0, printer=lines.append, bus=bus,
                              teacher_finished=lambda: finished["now"], grace_s=0.3)
     task = asyncio.create_task(op.run(install_signals=False))
-    await asyncio.sleep(1.0)
+    await asyncio.sleep(1.0)  # waits on purpose: it must not give up meanwhile
     assert not task.done(), "gave up before the teacher had finished"
     finished["now"] = True
     t0 = time.monotonic()
-    code = await asyncio.wait_for(task, 10.0)
-    assert code == 1 and time.monotonic() - t0 < 3.0
+    code = await asyncio.wait_for(task, 10.0)  # well before its 60 s timeout
+    # speed-independent: not before the grace period (a slow machine only adds)
+    assert code == 1 and time.monotonic() - t0 >= 0.3
     assert lines and "the teacher has finished its demonstrations: 0 of 2 segmented" in lines[-1]

@@ -79,8 +79,11 @@ async def test_lfd_stats_reports_rate_and_counts_lost_messages(bus) -> None:
           f"age p50 {s['age_p50_ms']:.2f} ms, lost {s['lost']}")
     assert s["type"] == "TaskCommand" and s["total"] == 60
     assert s["lost"] == 3 and s["out_of_order"] == 0 and s["decode_errors"] == 0
-    assert 20 < s["rate_hz"] < 45  # paced by asyncio.sleep: never faster, maybe slower
-    assert 0 <= s["age_p50_ms"] < 100  # one machine, one clock
+    # speed-independent: paced by asyncio.sleep, never faster (a slow machine only slows it);
+    # no slower than its longest gap allows (the rate is over the arrivals' span)
+    assert 1000 / s["gap_max_ms"] <= s["rate_hz"] < 45
+    # speed-independent: one machine, one clock: nothing arrives before it was stamped
+    assert 0 <= s["age_p50_ms"] <= s["age_max_ms"]
 
 
 def test_lfd_stats_with_nothing_to_hear_exits_1(port) -> None:

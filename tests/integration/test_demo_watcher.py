@@ -7,7 +7,7 @@ import asyncio
 from lfd.demo import Watcher
 from protocol.messages import EndpointState, TaskCommand, TaskStatus
 from services.runtime import Node
-from tests.helpers import running
+from tests.helpers import running, until
 
 
 class Probe(Node):
@@ -39,6 +39,8 @@ async def test_watcher_sees_every_transition_and_force_and_sends_commands(bus) -
                 probe.endpoint.put(EndpointState(arm="right", position=[0, 0, 0],
                                                  orientation=[1, 0, 0, 0], force=[0, 0, -f]))
             assert await asyncio.to_thread(watcher.wait_state, {"teach/armed"}, 5.0)
+            assert await until(lambda: len(watcher.force_log) >= 3, 10)  # the whole burst
+            # waits on purpose: the repeated teach/armed (not a transition) would come meanwhile
             await asyncio.sleep(0.3)
             got = [watcher.status.get_nowait().state for _ in range(watcher.status.qsize())]
             assert got == ["teach/waiting", "teach/armed"]

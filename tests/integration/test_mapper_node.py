@@ -137,7 +137,7 @@ async def test_mapper_node_mirror_and_one_arm(bus) -> None:
         assert msg.ok
         np.testing.assert_allclose(msg.positions.numpy(), [PI / 4, 0, -PI / 2, 0.5 * BEND, 0, -1.0, 0],
                                    atol=1e-9)
-        await asyncio.sleep(0.2)
+        await asyncio.sleep(0.2)  # waits on purpose: a right-arm message would arrive meanwhile
         assert probe.inbox["right"]._queue.empty()  # right arm not configured: not published
 
 

@@ -94,11 +94,10 @@ async def test_perception_node_finds_both_blocks(bus, scene) -> None:
         msg = await probe.send(camera_frames(rgb, np.full_like(depth, np.nan), info, DT + 10**6))
         assert msg.objects == [] and msg.header.stamp_ns == DT + 10**6
 
-        # An rgb frame without its depth partner yields nothing; the pair then does.
+        # An rgb frame without its depth partner yields nothing; the pair then does. The
+        # detections come in order, so the next one out is the pair's, not the lone frame's.
         rgb_only, _ = camera_frames(rgb, depth, info, 3 * DT)
         probe.rgb.put(rgb_only)
-        await asyncio.sleep(0.3)
-        assert probe.objects._queue.empty()
         msg = await probe.send(camera_frames(rgb, depth, info, 4 * DT))
         assert msg.header.stamp_ns == 4 * DT and len(msg.objects) == 2
 

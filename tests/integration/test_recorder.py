@@ -20,7 +20,7 @@ from protocol.messages import CameraFrame, Header, SkeletonFrame, TaskCommand
 from services.recorder.mcap_io import McapRecorder, read_recording
 from services.recorder.node import RecorderConfig, RecorderNode, ReplayConfig, ReplayNode
 from services.runtime import Node
-from tests.helpers import running, until
+from tests.helpers import running, until, until_sync
 
 bus_keys = Keys()
 
@@ -69,9 +69,9 @@ async def test_record_then_replay_gives_equal_messages(bus, tmp_path) -> None:
             await asyncio.sleep(0.01)
         k = source.keys
         keys = (k.task_cmd, k.skeleton_raw, k.camera("head_camera", "rgb"))
-        # All 11 at the recorder before stopping it, not only a fixed 0.5 s.
-        await until(lambda: sum(recorder.counters.msgs_in.get(k, 0) for k in keys) >= 11)
-        await asyncio.sleep(0.5)
+        # All 11 at the recorder and written before stopping it.
+        await until(lambda: sum(recorder.counters.msgs_in.get(k, 0) for k in keys) >= 11, 10)
+        assert await until(lambda: _all_written(recorder), 10)
     recorded = [r for r in read_recording(path) if "/health/" not in r.key]
     assert len(recorded) == 11
     sent = [m for _, m in outgoing]
@@ -91,7 +91,7 @@ async def test_record_then_replay_gives_equal_messages(bus, tmp_path) -> None:
     async with running(sink):
         code = await replay.run(install_signals=False)
         await until(lambda: len(sink.got) >= len(sent))  # not a fixed 0.3 s: some may be in flight
-        await asyncio.sleep(0.1)
+        await asyncio.sleep(0.1)  # waits on purpose: a duplicate would arrive meanwhile
     assert code == 0
     # Order holds per key (each key has its own subscriber); compare key by key.
     for key in {r.key for r in recorded}:
@@ -106,14 +106,14 @@ async def test_replay_keeps_relative_timing(bus, tmp_path) -> None:
     async with running(recorder, source):
         for i in range(3):
             source.cmd.put(TaskCommand(command="teach", skill=str(i)))
-            await asyncio.sleep(0.4)
+            await asyncio.sleep(0.4)  # waits on purpose: the spacing the replay must keep
     sink = Sink(bus=bus)
     arrivals = []
     async with running(sink):
         sink.got = _Stamping(arrivals)  # type: ignore[assignment]
         await ReplayNode(ReplayConfig(input=str(path), speed=2.0), bus).run(install_signals=False)
         await until(lambda: len(arrivals) >= 3)  # not a fixed 0.2 s: the last may be in flight
-        await asyncio.sleep(0.1)
+        await asyncio.sleep(0.1)  # waits on purpose: a duplicate would arrive meanwhile
     gaps = np.diff(arrivals)
     assert len(arrivals) == 3
     # About 0.4 s apart as recorded (receive times, load included), replayed at speed 2.
@@ -138,7 +138,7 @@ async def test_replay_only_some_keys_and_a_time_window(bus, tmp_path) -> None:
     async with running(sink):
         assert await ReplayNode(cfg, bus).run(install_signals=False) == 0
         await until(lambda: len(sink.got) >= 6)
-        await asyncio.sleep(0.2)  # anything else would have arrived by now
+        await asyncio.sleep(0.2)  # waits on purpose: anything else would arrive meanwhile
     assert [(k, m.skill) for k, m in sink.got] == [(bus_keys.task_cmd, str(i)) for i in range(5, 11)]
 
 
@@ -151,19 +151,30 @@ class _Stamping(list):
         self.sink.append(time.monotonic())
 
 
+def _all_written(recorder: RecorderNode) -> bool:
+    """Every payload the recorder received is in the file or left out by camera_rate_hz: its
+    Zenoh callback counts a payload before it writes it."""
+    received = sum(recorder.counters.msgs_in.values())
+    return recorder.recorder.count + recorder.camera_skipped >= received
+
+
+def _commands_in(path) -> int:
+    return sum(r.key.endswith("task/cmd") for r in read_recording(path)) if path.exists() else 0
+
+
 def test_sigkilled_recorder_leaves_readable_file(port, tmp_path) -> None:
     path = tmp_path / "k.mcap"
     rec = subprocess.Popen([sys.executable, "-m", "lfd.cli", "run", "recorder", "--port", str(port),
                             "--output", str(path)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     pub = None
     try:
-        time.sleep(2.5)
-        # --wait 10: publish once the recorder subscribes (a loaded machine starts it slowly).
+        # --wait 30: publish once the recorder subscribes (a loaded machine starts it slowly).
         pub = subprocess.Popen([sys.executable, "-m", "lfd.cli", "pub", "task/cmd", "TaskCommand",
                                 '{"command": "teach"}', "--port", str(port), "--repeat", "50",
-                                "--wait", "10"])
-        pub.wait(20)
-        time.sleep(2.2)  # > one flush period after the last message
+                                "--wait", "30"])
+        pub.wait(60)
+        # Killed once its periodic flush has put all 50 on disk.
+        assert until_sync(lambda: _commands_in(path) >= 50, 30), _commands_in(path)
         os.kill(rec.pid, signal.SIGKILL)
         rec.wait(5)
     finally:
@@ -190,8 +201,8 @@ async def test_camera_frames_are_thinned_by_stamp_everything_else_kept(bus, tmp_
         # All 60 at the recorder before counting, not a fixed 0.3 s: some may be in flight.
         rgb_key, cmd_key = source.keys.camera("head_camera", "rgb"), source.keys.task_cmd
         await until(lambda: recorder.counters.msgs_in.get(rgb_key, 0) >= 30
-                     and recorder.counters.msgs_in.get(cmd_key, 0) >= 30)
-        await asyncio.sleep(0.3)
+                     and recorder.counters.msgs_in.get(cmd_key, 0) >= 30, 10)
+        assert await until(lambda: _all_written(recorder), 10)
         skipped = recorder.camera_skipped
     rec = list(read_recording(path))
     frames = [r for r in rec if isinstance(r.message, CameraFrame)]

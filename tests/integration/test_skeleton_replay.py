@@ -11,7 +11,7 @@ from protocol.kinect import NOT_TRACKED
 from protocol.kinect_csv import read_kinect_csv
 from services.runtime import Node
 from sim_bridge.skeleton_replay import SkeletonReplayConfig, SkeletonReplayNode
-from tests.helpers import running
+from tests.helpers import running, until
 
 
 class Probe(Node):
@@ -118,12 +118,15 @@ async def test_replay_holds_the_first_frame_until_released_and_poses_the_puppet(
     replay = SkeletonReplayNode(SkeletonReplayConfig(file=str(path), rate_hz=60.0,
                                                      hold_first_s=30.0, puppet=True), bus)
     async with running(probe, puppets, replay):
-        await asyncio.sleep(0.5)
+        assert await until(lambda: replay.frames_sent >= 30, 15)  # 0.5 s of hold at 60 Hz
         assert replay.play_started is None, "the hold ended by itself"
+        sent_at_release = replay.frames_sent
         replay.release_hold()
         t_release = time.monotonic()
         await asyncio.wait_for(replay.finished.wait(), 10.0)
-        assert replay.play_started is not None and replay.play_started - t_release < 0.1
+        # The release ends the hold at once: not one held frame more, the play after it.
+        assert replay.frames_held == sent_at_release
+        assert replay.play_started is not None and replay.play_started >= t_release
         n_held = replay.frames_held
         frames = await probe.take(n_held + rec.n_frames)
         # Each pose goes out right after its frame: let the last ones arrive.

@@ -48,7 +48,8 @@ async def test_a_late_sim_clock_is_taken_over_before_the_first_demonstration(bus
         assert await until(lambda: len(sim.frames) >= 10)
         assert not teacher.sim_clock  # gave up waiting: wall-stamped frames
         wall_ns = time.time_ns()
-        assert all(abs(stamp - wall_ns) < 5e9 for _, stamp in sim.frames[-5:])
+        # speed-independent: a wall stamp is within a minute of now, a sim stamp 55 years off
+        assert all(abs(stamp - wall_ns) < 60e9 for _, stamp in sim.frames[-5:])
         sim.start.set()
         assert await until(lambda: teacher.sim_clock)
         n = len(sim.frames)

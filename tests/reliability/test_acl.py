@@ -11,6 +11,7 @@ import pytest
 import zenoh
 
 from services.runtime import free_port
+from tests.helpers import until_sync
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 
@@ -56,7 +57,8 @@ def test_only_the_executor_may_command_the_robot(router) -> None:
     time.sleep(0.5)
     for user, session in senders.items():
         session.put("lfd/baxter/cmd/right/joints", user.encode())
-    time.sleep(0.5)
+    assert until_sync(lambda: b"executor" in got, 10), got
+    time.sleep(0.5)  # waits on purpose: a put the ACL let through would arrive meanwhile
     sub.undeclare()
     print(f"cmd/** puts delivered: {got} (of {len(senders)} senders)")
     assert got == [b"executor"]
@@ -80,6 +82,7 @@ def test_cameras_only_for_perception(router) -> None:
     time.sleep(0.5)
     for _ in range(3):
         robot.put("lfd/baxter/sensors/camera/head_camera/rgb", b"img")
-    time.sleep(0.5)
+    assert until_sync(lambda: seen["perception"] >= 3, 10), seen
+    time.sleep(0.5)  # waits on purpose: a frame the ACL let through would arrive meanwhile
     print(f"camera frames delivered per subscriber: {seen}")
     assert seen == {"perception": 3, "mapper": 0}

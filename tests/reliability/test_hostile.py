@@ -31,7 +31,15 @@ from services.executor.node import ExecutorConfig
 from services.perception.node import PerceptionConfig
 from services.runtime import BusConfig, free_port
 from statemachine.node import SequencerConfig
-from tests.reliability.conftest import KEYS, Fleet, Probe, Seen, concrete_key, wiring_inputs
+from tests.reliability.conftest import (
+    KEYS,
+    Fleet,
+    Probe,
+    Seen,
+    concrete_key,
+    wait_for,
+    wiring_inputs,
+)
 
 HOSTILE_S = float(os.environ.get("LFD_HOSTILE_S", "60"))
 ARM = ExecutorConfig().arm
@@ -311,7 +319,7 @@ def test_nodes_survive_hostile_payloads_on_every_key(fleet: Fleet, probes: Calla
     missing = probe.wait_alive(set(NODES), 150)
     assert not missing, f"not up: {sorted(missing)}\n" + "\n".join(
         f"--- {n}\n{fleet.log_tail(n)}" for n in missing)
-    time.sleep(2.0)  # let the first frames through the pipeline
+    assert wait_for(lambda: _right_arm(states) is not None, 30), "no joint states before the storm"
     q0 = _right_arm(states)
 
     storm = Storm(probe, sorted({k for ks in keys.values() for k in ks}))
@@ -366,6 +374,8 @@ def test_nodes_survive_hostile_payloads_on_every_key(fleet: Fleet, probes: Calla
             problems.append(f"{node} publishes nothing after the storm")
     accepted = {k.removeprefix(KEYS.prefix): c for k, c in storm.accepted.items()}
     last_state = states[-1].at - time.monotonic() if states else -math.inf
+    t_check = time.monotonic()  # the bridge still publishes: a joint state after now
+    fresh_state = wait_for(lambda: bool(states) and states[-1].at > t_check, 10)
     moved = float(np.max(np.abs(q1 - q0))) if q0 is not None and q1 is not None else math.nan
     state = statuses[-1].msg.state if statuses else "?"  # type: ignore[attr-defined]
     figure = "\n".join([
@@ -382,7 +392,7 @@ def test_nodes_survive_hostile_payloads_on_every_key(fleet: Fleet, probes: Calla
     ])
     print(figure)
     assert not problems, "\n".join(problems) + "\n" + figure
-    assert last_state > -1.0, f"the bridge publishes no (finite) joint states\n{figure}"
+    assert fresh_state, f"the bridge publishes no (finite) joint states\n{figure}"
     for key, fault in nan_faults.items():
         assert fault is not None and fault.code == "bad_payload" and "nan" in fault.message.lower(), (
             f"NaN command on {key} not refused with a Fault\n{figure}")

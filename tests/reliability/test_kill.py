@@ -317,7 +317,7 @@ def _teach_phase(session: dict, store_dir: Path, t0: float) -> None:
         before = after
     n_demos = len(before.demos)
     run.say(f"store after nine kills: {n_demos} demonstrations, all readable")
-    time.sleep(1.0)
+    time.sleep(1.0)  # waits on purpose: the arm must stay still through it
     run.poll()
     last = [e["speed"] for e in run.events.of("js", time.monotonic() - 1.0)]
     run.say(f"task {run.state() or '?'}; arm speed over the last second at most "
@@ -377,7 +377,8 @@ def _check_still(run: Run, killed: float, what: str, until_s: float = math.inf) 
     """The arm's speed (from the robot's joint states) must settle below STILL within
     HOLD_LIMIT_S and stay there for a second, or until ``until_s`` after the kill (when the
     restarted executor may legitimately move it again), whichever comes first."""
-    time.sleep(HOLD_LIMIT_S + 1.5)
+    # The joint states through the window checked below: until one came after its end.
+    run.events.wait(lambda e: e.get("ev") == "js", 30, killed + HOLD_LIMIT_S + 1.5)
     run.poll()
     # Up to 0.1 s before the restarted node was seen back: the monitor sees its token a
     # little after the sequencer may have re-armed it.

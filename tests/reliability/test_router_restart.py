@@ -83,7 +83,7 @@ def test_clients_reconnect_and_work_after_the_router_restarts(
     fleet.kill("router")
     killed = time.monotonic()
     assert wait_for(lambda: not probe.alive(0.5), 10), "tokens still visible with the router dead"
-    time.sleep(1.0)
+    time.sleep(1.0)  # waits on purpose: an outage the clients must ride out
     back = _start_router(fleet, config, port)
     during_outage = _mapped_after(mapped, killed + 0.5) - _mapped_after(mapped, back)
 

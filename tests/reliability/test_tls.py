@@ -49,7 +49,9 @@ class TlsRouter:
 @pytest.fixture(scope="module")
 def tls_router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TlsRouter]:
     if shutil.which("openssl") is None:
-        pytest.skip("openssl not found: cannot make the test certificates")
+        why = "openssl not found: cannot make the test certificates"
+        print(f"skip reason: {why}")
+        pytest.skip(why)
     tmp = tmp_path_factory.mktemp("tls")
     good, rogue = tmp / "good", tmp / "rogue"
     for d in (good, rogue):
@@ -127,8 +129,8 @@ def test_only_the_executor_certificate_may_command_the_robot(tls_router: TlsRout
                 session.put(KEYS.cmd_joints("right"), cn.encode())
         for _ in range(3):
             sessions["sim_bridge"].put(KEYS.camera("head_camera", "rgb"), b"img")
-        wait_for(lambda: len(got) >= 1 and sum(seen.values()) >= 3, 2.0)
-        time.sleep(0.3)
+        wait_for(lambda: len(got) >= 1 and sum(seen.values()) >= 3, 10.0)
+        time.sleep(0.3)  # waits on purpose: a put the ACL let through would arrive meanwhile
         figure = (f"cmd/** puts delivered over mTLS: {sorted(got)} (of {len(sessions) - 1} "
                   f"certificates); camera frames per subscriber: {seen}")
         print(figure)

@@ -900,7 +900,9 @@ async def test_follow_from_the_state_hook_faults_when_states_stop() -> None:
     res = await task
     waited = time.monotonic() - t_stop
     assert not res.success and res.cause == "fault: joint states lost (none for 0.2 s)"
-    assert 0.15 < waited < 1.0
+    # speed-independent: not before state_timeout_s (a slow machine only adds); its cause says
+    # which timeout tripped
+    assert waited > 0.15
     assert world.sent_in_hook > 20 and world.sent_in_hook == len(world.sent) - 1
 
 

@@ -11,7 +11,8 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from protocol import baxter  # noqa: E402
-from sim_bridge.sim import MODELS_DIR, SCENES, Simulator  # noqa: E402
+from sim_bridge.scene import MODELS_DIR, SCENES  # noqa: E402
+from sim_bridge.sim import Simulator  # noqa: E402
 
 # DESIGN.md §7, written out again so a drift in protocol.baxter is caught too.
 DESIGN_LIMITS = {
@@ -188,7 +189,9 @@ def test_sim_tools_run_snapshot_and_video(tmp_path) -> None:
 
     from sim_bridge import sim_tools
 
-    assert sim_tools.run("assembly", fast=True, duration=0.3, seed=1) > 1.0
+    rtf = sim_tools.run("assembly", fast=True, duration=0.3, seed=1)
+    # speed-independent: it ran and timed itself; how fast is bench/sim_rtf.py's (wall clock).
+    assert np.isfinite(rtf) and rtf > 0
     png = sim_tools.snapshot("grasp", tmp_path / "snap.png", seed=0, width=160, height=120)
     image = cv2.imread(str(png))
     assert image is not None and image.shape == (120, 320, 3)
