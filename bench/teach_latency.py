@@ -231,7 +231,7 @@ class Motion:
     about the synthetic teacher's rest pose (every frame distinct, a few mrad apart)."""
 
     def __init__(self) -> None:
-        from sim_bridge.teacher import Teacher, TeacherConfig
+        from sim_bridge.robot_inverse_teacher import Teacher, TeacherConfig
 
         self.teacher = Teacher(config=TeacherConfig(noise=False), demos=0)
         self.q_rest = self.teacher.q_rest.copy()

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from lfd.teach import check_session, session_file
+from lfd.teach import TEACHER_CHOICES, check_session, session_file
 from protocol import messages as m
 from services.runtime import (
     DEFAULT_PORT,
@@ -49,6 +49,7 @@ from services.runtime.supervisor import (
 )
 
 SPARE_DEMOS = 2  # demonstrations the teacher gives beyond those asked for
+TEACH_VIDEO = "teaching.mp4"  # --teach-video: the teaching phase, person and robot
 DEMO_SESSION = session_file("demo")  # what lfd demo and lfd eval run beyond the nodes' defaults
 
 
@@ -61,6 +62,8 @@ class DemoOptions:
     port: int = DEFAULT_PORT
     timeout_s: float = 600.0
     video: bool = True
+    teacher: str = "robot_inverse"  # the teacher node's model: human or robot_inverse
+    teach_video: bool = False  # also film the teaching (teaching.mp4 beside reproduction.mp4)
     nodes_log: Path = field(init=False)
 
     def __post_init__(self) -> None:
@@ -256,6 +259,8 @@ class Demo:
             args += ["--fast", "true"]
         if self.opt.video and scene == "assembly":
             args += ["--video-path", str(self.opt.out / self.video_name(seed))]
+        if self.opt.teach_video and scene == "teach":
+            args += ["--video-path", str(self.opt.out / TEACH_VIDEO)]
         for name, value in extra.items():
             args += [f"--{name.replace('_', '-')}", value]
         return args
@@ -303,6 +308,13 @@ class Demo:
                 "learner": ["--data-dir", str(data), "--seed", str(self.opt.seed)],
                 "sequencer": ["--machine.demos-to-learn", str(self.opt.demos)]}
 
+    def teacher_args(self) -> list[str]:
+        """The teacher node's flags beyond common(): its model, and spare demonstrations (one
+        the segmenter discards, tracking lost behind the arm, must not leave the run
+        waiting; the teacher stops once learning is done)."""
+        return ["--model", self.opt.teacher, "--demos", str(self.opt.demos + SPARE_DEMOS),
+                "--seed", str(self.opt.seed)]
+
     def start_core(self, data: Path) -> None:
         """The nodes both scenes share: perception, executor, learner, sequencer."""
         check_session(DEMO_SESSION, node_names())  # a bad table fails here, before any start
@@ -316,9 +328,7 @@ class Demo:
         self.start("sim_bridge", *self.sim_args("teach", opt.seed))
         self.start("smoother")
         self.start("mapper")
-        # Spare demonstrations: one the segmenter discards (tracking lost behind the
-        # arm) must not leave the run waiting; the teacher stops once learning is done.
-        self.start("teacher", "--demos", str(opt.demos + SPARE_DEMOS), "--seed", str(opt.seed))
+        self.start("teacher", *self.teacher_args())
         missing = watcher.wait_alive(set(self.children), 90)
         if missing:
             return f"nodes did not come up: {', '.join(sorted(missing))}"
@@ -493,7 +503,8 @@ def run_port(requested: int) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     exit_on_sigterm()  # a killed run still stops the nodes it started
     opt = DemoOptions(out=Path(args.out), demos=args.demos, seed=args.seed, fast=args.fast,
-                      port=run_port(args.port), timeout_s=args.timeout, video=not args.no_video)
+                      port=run_port(args.port), timeout_s=args.timeout, video=not args.no_video,
+                      teacher=args.teacher.replace("-", "_"), teach_video=args.teach_video)
     return Demo(opt).run()
 
 
@@ -507,4 +518,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, default=0, help="bus port (default 7447, or a free one)")
     p.add_argument("--timeout", type=float, default=600.0, help="give up after S seconds per phase")
     p.add_argument("--no-video", action="store_true", help="skip reproduction.mp4")
+    p.add_argument("--teacher", choices=TEACHER_CHOICES, default="robot-inverse",
+                   help="who teaches: human or robot-inverse (a test tool); default "
+                        "robot-inverse")
+    p.add_argument("--teach-video", action="store_true",
+                   help=f"also film the teaching to {TEACH_VIDEO} (person and robot)")
     p.set_defaults(func=cmd_demo)

@@ -1,11 +1,17 @@
-"""Teacher node: the synthetic teacher (the sim_bridge/teacher package) on the bus.
+"""Teacher node: a synthetic teacher on the bus, the one ``model`` names.
+
+``model = "robot_inverse"`` (:mod:`sim_bridge.robot_inverse_teacher`) plans the robot's hand
+path and inverts the mapping into a skeleton, robot-feasible by construction: a test tool.
+``model = "human"`` (:mod:`sim_bridge.human`) is a person moving their own arm in their own
+space. :func:`make_teacher` builds either; each is imported only when it is built, so this
+module imports neither the mapper nor the executor (the human teacher must not depend on them).
 
 Publishes what a Kinect reports (``sensors/skeleton/raw``, frame "kinect", 30 Hz with the
 occasional dropped frame) and the person's true body and block (``sim/puppet``, base frame)
-for the simulator's puppet; listens to ``robot/{arm}/endpoint`` to correct its arm when the
-robot lags or lands off. Frames are paced and stamped by the sim ``clock`` when one arrives
-within ``clock_wait_s`` (so a run faster than real time gives the same stamps), else by the
-wall clock; a sim clock that only shows up later (a simulator slow to start) is taken over
+for the simulator's puppet; listens to ``robot/{arm}/endpoint`` so that the person can adapt
+to what the robot does (``feedback``). Frames are paced and stamped by the sim ``clock`` when
+one arrives within ``clock_wait_s`` (so a run faster than real time gives the same stamps),
+else by the wall clock; a sim clock that only shows up later (a simulator slow to start) is taken over
 if no demonstration has begun yet, since perception stamps its detections by it and the
 sequencer pairs them with the frames by stamp. After ``demos`` demonstrations it stands at
 rest (still publishing, so a robot following it holds still) until stopped.
@@ -19,6 +25,7 @@ import math
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -26,20 +33,56 @@ from protocol.arrays import NDArray
 from protocol.baxter import ARMS
 from protocol.kinect import PUPPET_JOINTS
 from protocol.messages import Clock, EndpointState, Header, PuppetState, SkeletonFrame
-from services.mapper.skeleton_map import DEFAULT_W1, MapperConfig
 from services.runtime import Node, NodeConfig
-from sim_bridge.teacher import (
-    HEAD_CAMERA_ORIENTATION,
-    HEAD_CAMERA_POSITION,
-    Task,
-    Teacher,
-    TeacherConfig,
-    TeacherFrame,
-)
+from sim_bridge.teach_scene import HEAD_CAMERA_ORIENTATION, HEAD_CAMERA_POSITION, Task
+
+TEACHER_MODELS = ("human", "robot_inverse")  # TeacherNodeConfig.model: who teaches
+HUMAN_PACKAGE = "sim_bridge.human"  # where model "human" lives
+
+
+class TeacherFrame(Protocol):
+    """What the node publishes of one frame (both teachers' frames have it)."""
+
+    @property
+    def t(self) -> float: ...  # teacher seconds
+    @property
+    def demo(self) -> int: ...  # the demonstration under way, -1 between them
+    @property
+    def dropped(self) -> bool: ...  # the Kinect lost it: no skeleton goes out
+    @property
+    def positions(self) -> np.ndarray: ...  # (25, 3) as the Kinect reports them
+    @property
+    def states(self) -> np.ndarray: ...  # (25,) tracking states
+    @property
+    def block_base(self) -> np.ndarray: ...  # the person's block centre, base frame
+    @property
+    def grasping(self) -> bool: ...
+    def puppet_points(self) -> dict[str, np.ndarray]: ...  # base-frame points for the puppet
+
+
+class TeacherModel(Protocol):
+    """What the node asks of a teacher: planning in slices, frames one at a time, the
+    robot's hand as feedback, and each demonstration's truth."""
+
+    demos: int
+    truth: list[Any]  # per ended demonstration: index, contact, grasp, lift, placed, release, t_end
+    @property
+    def planned(self) -> int: ...
+    @property
+    def next_time(self) -> float: ...
+    @property
+    def finished(self) -> bool: ...
+    @property
+    def feedback_log(self) -> Any: ...  # .arrays() -> (t, error), len()
+    def plan_steps(self, index: int) -> Iterator[None]: ...
+    def step(self) -> TeacherFrame: ...
+    def active(self, t: float) -> tuple[int, float]: ...
+    def feedback(self, t: float, position: np.ndarray) -> float: ...
 
 
 @dataclass
 class TeacherNodeConfig(NodeConfig):
+    model: str = "robot_inverse"  # who teaches: human (a person's own arm and motion) or robot_inverse (the robot's IK path inverted into a skeleton; a test tool)
     seed: int = 0  # seeds the variability between demonstrations, the noise and the drops
     demos: int = 3  # demonstrations to give, then stand at rest
     pause_s: float = 2.0  # rest between demonstrations (s)
@@ -47,10 +90,10 @@ class TeacherNodeConfig(NodeConfig):
     arm: str = "right"  # robot arm the teaching drives (right, left)
     mirror: bool = False  # the mapper's mirror mode: the person's other arm drives it
     noise: bool = True  # Kinect noise, inferred joints, dropped frames (False: exact skeletons)
-    closed_loop: bool = True  # correct the arm from the robot's measured hand (endpoint)
-    block_a: list[float] = field(default_factory=list)  # A's centre, base frame (m); empty: the arm's default task
-    block_b: list[float] = field(default_factory=list)  # B's centre, base frame (m); empty: the arm's default task
-    w1: float = DEFAULT_W1  # the mapper's fixed W1 (must match the mapper node)
+    feedback: bool = True  # the person adapts to what the robot does (its endpoint); False: they ignore it
+    block_a: list[float] = field(default_factory=list)  # robot_inverse only: A's centre, base frame (m); empty: the arm's default task
+    block_b: list[float] = field(default_factory=list)  # robot_inverse only: B's centre, base frame (m); empty: the arm's default task
+    w1: float | None = None  # robot_inverse only: the mapper's fixed W1 it inverts (must match the mapper node; empty: the mapper's default)
     camera_position: list[float] = field(default_factory=lambda: list(HEAD_CAMERA_POSITION))  # Kinect (head camera optical frame) position, base frame
     camera_orientation: list[float] = field(default_factory=lambda: list(HEAD_CAMERA_ORIENTATION))  # its quaternion w, x, y, z
     clock_wait_s: float = 10.0  # wait this long for a sim clock before pacing by the wall clock (a simulator takes seconds to load, more on a busy machine)
@@ -59,6 +102,16 @@ class TeacherNodeConfig(NodeConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.model not in TEACHER_MODELS:
+            raise ValueError(f"model must be one of {', '.join(TEACHER_MODELS)}, "
+                             f"got {self.model!r}")
+        robot_side = [name for name in ("w1", "block_a", "block_b")
+                      if getattr(self, name) not in (None, [])]
+        if self.model != "robot_inverse" and robot_side:
+            # The robot's blocks and the mapper's wrist are what that teacher inverts; a
+            # person carries their own block on their side of the table.
+            raise ValueError(f"{', '.join(robot_side)}: settings of the robot_inverse teacher "
+                             f"only, not of model {self.model!r}")
         if self.arm not in ARMS:
             raise ValueError(f"arm must be one of {ARMS}, got {self.arm!r}")
         if self.demos < 0 or self.pause_s < 0 or self.lead_in_s < 0 or self.clock_wait_s < 0:
@@ -72,26 +125,67 @@ class TeacherNodeConfig(NodeConfig):
                 continue
             if len(v) != n or not all(math.isfinite(x) for x in v):
                 raise ValueError(f"{name} needs {n} finite numbers, got {v!r}")
-        self.teacher_config()  # validates the rest
+        if self.w1 is not None and not math.isfinite(self.w1):
+            raise ValueError(f"w1 must be finite, got {self.w1!r}")
+        if self.model == "robot_inverse":
+            robot_inverse_config(self)  # validates the rest (the human teacher checks its own)
 
     def task(self) -> Task:
         default = Task.default(self.arm)
         return Task(self.arm, tuple(self.block_a) or default.block_a,  # type: ignore[arg-type]
                     tuple(self.block_b) or default.block_b)  # type: ignore[arg-type]
 
-    def teacher_config(self) -> TeacherConfig:
-        return TeacherConfig(
-            seed=self.seed, noise=self.noise, closed_loop=self.closed_loop,
-            lead_in_s=self.lead_in_s, pause_s=self.pause_s,
-            camera_position=tuple(self.camera_position),  # type: ignore[arg-type]
-            camera_orientation=tuple(self.camera_orientation),  # type: ignore[arg-type]
-            mapper=MapperConfig(wrist=(0.0, self.w1, 0.0), mirror=self.mirror))
+
+def robot_inverse_config(c: TeacherNodeConfig) -> Any:
+    """The robot-inverse teacher's TeacherConfig for node config ``c`` (imports the mapper,
+    whose mapping it inverts, and with it that teacher's package)."""
+    from services.mapper.skeleton_map import DEFAULT_W1, MapperConfig
+    from sim_bridge.robot_inverse_teacher import TeacherConfig
+
+    w1 = DEFAULT_W1 if c.w1 is None else c.w1
+    return TeacherConfig(
+        seed=c.seed, noise=c.noise, closed_loop=c.feedback,
+        lead_in_s=c.lead_in_s, pause_s=c.pause_s,
+        camera_position=tuple(c.camera_position),  # type: ignore[arg-type]
+        camera_orientation=tuple(c.camera_orientation),  # type: ignore[arg-type]
+        mapper=MapperConfig(wrist=(0.0, w1, 0.0), mirror=c.mirror))
+
+
+def make_teacher(c: TeacherNodeConfig) -> TeacherModel:
+    """The teacher ``c.model`` names, set up from the node's config."""
+    if c.model == "robot_inverse":
+        from sim_bridge.robot_inverse_teacher import Teacher
+
+        return Teacher(c.task(), robot_inverse_config(c), demos=c.demos)
+    if c.model == "human":
+        return _human_teacher(c)
+    raise ValueError(f"model must be one of {', '.join(TEACHER_MODELS)}, got {c.model!r}")
+
+
+def _human_teacher(c: TeacherNodeConfig) -> TeacherModel:
+    """The human teacher for node config ``c``: who is drawn from the seed; the person's
+    block and target are in the scene, on their side of the table."""
+    try:
+        from sim_bridge.human import HumanTeacher, HumanTeacherConfig
+        from sim_bridge.human.scene import Scene
+    except ModuleNotFoundError as err:
+        if err.name != HUMAN_PACKAGE:
+            raise  # the package is there but something it needs is not: say that instead
+        raise RuntimeError(f"teacher model 'human' needs the package {HUMAN_PACKAGE}, which "
+                           f"is not installed in this checkout; use model robot_inverse "
+                           f"(--teacher robot-inverse) until it is") from err
+    scene = Scene(camera_position=tuple(c.camera_position),  # type: ignore[arg-type]
+                  camera_orientation=tuple(c.camera_orientation))  # type: ignore[arg-type]
+    config = HumanTeacherConfig(seed=c.seed, arm=c.arm, mirror=c.mirror, noise=c.noise,
+                                feedback=c.feedback, lead_in_s=c.lead_in_s, pause_s=c.pause_s,
+                                scene=scene)
+    return HumanTeacher(config, demos=c.demos)
 
 
 class TeacherNode(Node):
     """A synthetic person teaching "carry A onto B" through the skeleton mapping: raw Kinect
     skeletons on sensors/skeleton/raw at 30 Hz, the true body and block on sim/puppet, and
-    closed-loop correction from robot/{arm}/endpoint."""
+    the robot's hand from robot/{arm}/endpoint as feedback (see ``model``)."""
 
     kind = "teacher"
     Config = TeacherNodeConfig
@@ -102,7 +196,7 @@ class TeacherNode(Node):
     def __init__(self, config: TeacherNodeConfig | None = None, bus=None) -> None:
         super().__init__(config, bus)
         c = self.config
-        self.teacher = Teacher(c.task(), c.teacher_config(), demos=c.demos)
+        self.teacher = make_teacher(c)
         self.t0_ns: int | None = None  # stamp of teacher time 0
         self.sim_clock = False
         self.frames_published = 0
@@ -155,9 +249,10 @@ class TeacherNode(Node):
             await asyncio.wait_for(self._clock_event.wait(), self.config.clock_wait_s)
         self.sim_clock = self._clock_ns is not None
         self.t0_ns = self._clock_ns if self.sim_clock else time.time_ns()
-        self.log.info("teaching %d demonstrations (seed %d, %s clock, closed loop %s)",
-                      self.config.demos, self.config.seed, "sim" if self.sim_clock else "wall",
-                      "on" if self.config.closed_loop else "off")
+        self.log.info("teaching %d demonstrations (%s teacher, seed %d, %s clock, feedback %s)",
+                      self.config.demos, self.config.model, self.config.seed,
+                      "sim" if self.sim_clock else "wall",
+                      "on" if self.config.feedback else "off")
         while True:
             if not self.sim_clock and self._clock_ns is not None:
                 self._late_clock(started)

@@ -569,7 +569,7 @@ def test_pairing_config_is_validated(kwargs: dict) -> None:
 def _teacher_session(cfg: PairingConfig) -> tuple[list[SegmentOutput], list, float]:
     """Exact skeletons at 30 Hz and detections at 15 Hz that arrive one frame late (plus a
     decoy), paired and segmented as the sequencer does; (outputs, truth, frame period)."""
-    from sim_bridge.teacher import (
+    from sim_bridge.robot_inverse_teacher import (
         HEAD_CAMERA_ORIENTATION,
         HEAD_CAMERA_POSITION,
         TEACHER_TARGET,

@@ -11,9 +11,9 @@ import math
 
 import numpy as np
 
-from services.executor import ik
-from sim_bridge.teacher.config import FROZEN_PHASES, TeacherConfig
-from sim_bridge.teacher.plan import Planner, RobotArm
+from protocol import kinematics
+from sim_bridge.robot_inverse_teacher.config import FROZEN_PHASES, TeacherConfig
+from sim_bridge.robot_inverse_teacher.plan import Planner, RobotArm
 
 LAG_CANDIDATES = np.arange(0.0, 0.43, 0.03)  # s, robot lags the teacher tests
 LAG_AVERAGE_S = 2.0  # the lag costs are averaged over about this long
@@ -102,8 +102,8 @@ class ClosedLoop:
         return self._lead
 
     def _pinv_step(self, q4: np.ndarray, err: np.ndarray) -> np.ndarray:
-        poses = ik.fk_all(self.arm, np.concatenate([q4, self.wrist]))
-        jp = ik.jacobian(poses)[:3, :4]
+        poses = kinematics.fk_all(self.arm, np.concatenate([q4, self.wrist]))
+        jp = kinematics.jacobian(poses)[:3, :4]
         lam = 1e-3
         return jp.T @ np.linalg.solve(jp @ jp.T + lam * np.eye(3), err)
 

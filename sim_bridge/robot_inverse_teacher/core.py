@@ -1,6 +1,7 @@
 """The teacher itself: the plan (:mod:`.plan`) played by the person's body (:mod:`.body`),
 corrected from what the robot does (:mod:`.feedback`) and seen through a noisy Kinect
-(:mod:`.noise`), frame by frame, with the ground truth of every frame and demonstration."""
+(:mod:`sim_bridge.kinect_noise`), frame by frame, with the ground truth of every frame and
+demonstration."""
 
 from __future__ import annotations
 
@@ -14,11 +15,19 @@ from protocol.baxter import ARMS
 from protocol.cameras import quat_to_matrix
 from protocol.kinect import JOINT_INDEX, N_JOINTS, PUPPET_JOINTS, TRACKED
 from services.mapper.skeleton_map import map_batch
-from sim_bridge.teacher.body import Person, stand
-from sim_bridge.teacher.config import GRASPING_PHASES, Phase, Task, TeacherConfig
-from sim_bridge.teacher.feedback import ClosedLoop, FeedbackLog
-from sim_bridge.teacher.noise import KinectNoise
-from sim_bridge.teacher.plan import DemoPlan, KeyPoses, Planner, RobotArm, Segment, min_jerk
+from sim_bridge.kinect_noise import KinectNoise
+from sim_bridge.robot_inverse_teacher.body import Person, stand
+from sim_bridge.robot_inverse_teacher.config import GRASPING_PHASES, Phase, TeacherConfig
+from sim_bridge.robot_inverse_teacher.feedback import ClosedLoop, FeedbackLog
+from sim_bridge.robot_inverse_teacher.plan import (
+    DemoPlan,
+    KeyPoses,
+    Planner,
+    RobotArm,
+    Segment,
+    min_jerk,
+)
+from sim_bridge.teach_scene import Task
 
 J = JOINT_INDEX
 KINECT_FROM_OPTICAL = np.diag([-1.0, -1.0, 1.0])

@@ -18,7 +18,8 @@ import numpy as np
 
 from protocol.baxter import ARMS
 from protocol.kinect import JOINT_INDEX, N_JOINTS
-from sim_bridge.teacher.config import BLOCK_HALF_HEIGHT, TeacherConfig
+from sim_bridge.robot_inverse_teacher.config import TeacherConfig
+from sim_bridge.teach_scene import BLOCK_HALF_HEIGHT
 
 J = JOINT_INDEX
 

@@ -7,7 +7,7 @@ offsets of the grasp and place points, hold durations). Baxter's S0, S1, E0, E1 
 along it (damped Gauss-Newton on the :mod:`services.executor.ik` chain and Jacobian) with W0,
 W1, W2 fixed at the mapper's values, because those are what the robot will get; the gripper is
 kept as close to pointing down as that fixed wrist allows (a small secondary cost). Each
-phase is timed by the person's hand (:class:`sim_bridge.teacher.body.Person`), which moves
+phase is timed by the person's hand (:class:`sim_bridge.robot_inverse_teacher.body.Person`), which moves
 like a person's: min-jerk, or ending at speed where a block is set down.
 """
 
@@ -21,11 +21,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from protocol import kinematics
 from protocol.baxter import LOWER, UPPER
 from services.executor import ik
 from services.mapper.skeleton_map import MapperConfig
-from sim_bridge.teacher.body import MIRROR_ANGLES, Person
-from sim_bridge.teacher.config import BLOCK_HALF_HEIGHT, Phase, Task, TeacherConfig
+from sim_bridge.robot_inverse_teacher.body import MIRROR_ANGLES, Person
+from sim_bridge.robot_inverse_teacher.config import Phase, TeacherConfig
+from sim_bridge.teach_scene import BLOCK_HALF_HEIGHT, Task
 
 HAND_TABLE_DT = 0.01  # s, intended robot hand tabulated for the feedback
 
@@ -83,9 +85,9 @@ def solve_arm(arm: str, target: np.ndarray, seed: np.ndarray, wrist: np.ndarray,
     anchor = q.copy()
     ez = np.array([0.0, 0.0, 1.0])
     for _ in range(iterations):
-        poses = ik.fk_all(arm, np.concatenate([q, wrist]))
+        poses = kinematics.fk_all(arm, np.concatenate([q, wrist]))
         p, z = poses[7, :3, 3], poses[7, :3, 2]
-        jac = ik.jacobian(poses)[:, :4]
+        jac = kinematics.jacobian(poses)[:, :4]
         jz = np.cross(jac[3:].T, z).T  # d(hand z axis)/dq: omega_i x z
         r = np.concatenate([p - target, w_down * (z + ez), w_reg * (q - anchor)])
         a = np.vstack([jac[:3], w_down * jz, w_reg * np.eye(4)])
@@ -104,8 +106,8 @@ def solve_arm(arm: str, target: np.ndarray, seed: np.ndarray, wrist: np.ndarray,
         q = np.clip(q + dq, lo, hi)
         if step < 1e-9:
             break
-    hand = ik.fk_hand(arm, np.concatenate([q, wrist]))
-    return ArmSolution(q, float(np.linalg.norm(hand[:3, 3] - target)), ik.down_angle(hand[:3, :3]))
+    hand = kinematics.fk_hand(arm, np.concatenate([q, wrist]))
+    return ArmSolution(q, float(np.linalg.norm(hand[:3, 3] - target)), kinematics.down_angle(hand[:3, :3]))
 
 
 
@@ -139,7 +141,7 @@ class RobotArm:
 
     def hand(self, q4: np.ndarray) -> np.ndarray:
         """Robot hand position (base) for arm angles ``q4`` with the fixed wrist."""
-        return ik.fk_hand(self.arm, np.concatenate([q4, self.wrist]))[:3, 3]
+        return kinematics.fk_hand(self.arm, np.concatenate([q4, self.wrist]))[:3, 3]
 
 
 @dataclass(frozen=True)
@@ -444,7 +446,7 @@ class Planner:
         times = np.arange(0.0, t + HAND_TABLE_DT, HAND_TABLE_DT)
         q_all = np.stack([np.concatenate([plan.q_at(x), self.wrist]) for x in times])
         # A copy: the slice is a view that would keep all (N, 4, 4) hand poses alive.
-        plan.hand_table = ik.fk_hand(self.arm, q_all)[:, :3, 3].copy()
+        plan.hand_table = kinematics.fk_hand(self.arm, q_all)[:, :3, 3].copy()
         return plan
 
     def demo_start(self, index: int) -> float:

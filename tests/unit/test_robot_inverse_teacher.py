@@ -1,4 +1,4 @@
-"""The synthetic teacher: the inverted mapping maps back exactly, the Kinect looks like the
+"""The robot-inverse teacher: the inverted mapping maps back exactly, the Kinect looks like the
 real recordings (noise, inferred joints, frame timing), the closed loop helps a lagging robot,
 the truth is consistent and everything follows from the seed."""
 
@@ -19,10 +19,10 @@ from protocol.kinect import (
     PUPPET_JOINTS,
     TRACKED,
 )
-from services.executor.ik import fk_hand
+from protocol.kinematics import fk_hand
 from services.mapper.skeleton_map import MapperConfig, map_frame
 from services.smoother.holt import HoltFilter
-from sim_bridge.teacher import (
+from sim_bridge.robot_inverse_teacher import (
     HEAD_CAMERA_POSITION,
     TEACHER_TARGET,
     FeedbackLog,
@@ -324,8 +324,8 @@ def test_robot_path_keeps_the_gripper_off_the_table() -> None:
 def test_scene_constants_match_scene_teach() -> None:
     """The teacher's Kinect is the head camera, its target the scene's blue block."""
     pytest.importorskip("mujoco")
+    from sim_bridge.robot_inverse_teacher import HEAD_CAMERA_ORIENTATION, TABLE_Z
     from sim_bridge.sim import Simulator
-    from sim_bridge.teacher import HEAD_CAMERA_ORIENTATION, TABLE_Z
 
     sim = Simulator("teach")
     cam = sim.camera_info("head_camera")

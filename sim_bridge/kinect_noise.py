@@ -1,18 +1,16 @@
-"""What makes the teacher look like a real Kinect v2: per-joint white noise at the levels
-measured on ../shared/data/kinect-gestures, joints reported "inferred" in short episodes (more
-noise and an offset meanwhile), the occasional lost hand, dropped frames and stamp jitter."""
+"""What makes a synthetic teacher look like a real Kinect v2: per-joint white noise at the
+levels measured on ../shared/data/kinect-gestures, joints reported "inferred" in short episodes
+(more noise and an offset meanwhile), the occasional lost hand, dropped frames and stamp
+jitter. Shared by the teachers (robot-inverse and human); it knows no teacher and no robot."""
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
 from protocol.kinect import INFERRED, JOINT_INDEX, KINECT_JOINTS, N_JOINTS, NOT_TRACKED, TRACKED
-
-if TYPE_CHECKING:
-    from sim_bridge.teacher.config import TeacherConfig
 
 J = JOINT_INDEX
 
@@ -46,10 +44,21 @@ DROP_RATE = 0.016  # 1.6 % of the real frames are followed by a 67 ms gap
 STAMP_JITTER_S = 0.0003  # the real stamps alternate 33/34 ms
 
 
+class NoiseSettings(Protocol):
+    """What :class:`KinectNoise` reads of a teacher's config."""
+
+    @property
+    def noise_scale(self) -> float: ...  # multiplies the measured noise levels
+    @property
+    def drop_rate(self) -> float: ...  # fraction of frames dropped
+    @property
+    def lost_rate(self) -> float: ...  # fraction of frames a hand is lost (NaN, state 0)
+
+
 class KinectNoise:
     """Per-joint white noise, inferred episodes (a Markov chain per joint), lost hands, drops."""
 
-    def __init__(self, cfg: TeacherConfig, rng: np.random.Generator) -> None:
+    def __init__(self, cfg: NoiseSettings, rng: np.random.Generator) -> None:
         self.cfg = cfg
         self.rng = rng
         self.sigma = np.array([NOISE_RESIDUAL_MM[n] for n in KINECT_JOINTS]) * 1e-3 \

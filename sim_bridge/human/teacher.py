@@ -1,0 +1,412 @@
+""":class:`HumanTeacher`: a sampled person (:mod:`.body`) carrying their block onto their
+target with their own arm (:mod:`.arm`) and timing (:mod:`.motion`), seen by a noisy Kinect,
+frame by frame at 30 Hz with the ground truth of every frame and demonstration; it watches the
+robot and adapts (:mod:`.adapt`). The same duck-typed API as the robot-inverse teacher's
+``Teacher`` (what ``sim_bridge.teacher_node`` and ``lfd teach`` use)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from protocol.baxter import ARMS
+from protocol.cameras import quat_to_matrix
+from protocol.kinect import JOINT_INDEX, N_JOINTS, PUPPET_JOINTS, TRACKED
+from sim_bridge.human.adapt import Adaptation, Watcher
+from sim_bridge.human.arm import ArmAngles, ArmFrame, ArmLengths, forward_kinematics, solve_arm
+from sim_bridge.human.body import ARM_CHAIN, Person, Stance, shoulder_of, trunk, trunk_frame
+from sim_bridge.human.motion import (
+    GRASPING_PHASES,
+    DemoPlan,
+    MotorNoise,
+    Phase,
+    Reach,
+    plan_segments,
+)
+from sim_bridge.human.scene import BLOCK_HALF_HEIGHT, STACK_HEIGHT, Scene
+from sim_bridge.kinect_noise import DROP_RATE, KinectNoise
+
+J = JOINT_INDEX
+KINECT_FROM_OPTICAL = np.diag([-1.0, -1.0, 1.0])
+# The idle arm hangs relaxed beside the body, elbow a little bent.
+IDLE_ARM = ArmAngles(math.radians(10), math.radians(8), 0.0, math.radians(30))
+NO_ROBOT = np.full(7, np.nan)  # a human teacher has no robot angles to show
+
+
+@dataclass
+class DemoTruth:
+    """What really happened in one demonstration (teacher seconds); the fields of the
+    robot-inverse teacher's ``DemoTruth`` (that module imports the mapper)."""
+
+    index: int
+    t_start: float
+    t_end: float = math.nan
+    grasp: float = math.nan  # the hand closes on the block
+    lift: float = math.nan  # the block starts to move
+    placed: float = math.nan  # the block is set down on the target
+    release: float = math.nan  # the hand opens
+    contact: float = math.nan  # first frame with the hand within contact_distance of the block
+    block_start: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    block_placed: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+
+
+@dataclass(frozen=True)
+class TeacherFrame:
+    """One Kinect frame and the truth behind it; the fields of the robot-inverse teacher's
+    ``TeacherFrame``. ``q_command``, ``q_intended`` and ``robot_hand_intended`` are NaN: the
+    person shows no robot angles and intends no robot hand (the mapper makes the angles)."""
+
+    index: int
+    t: float  # teacher seconds
+    plan_time: float  # where the person is in their plan (= t: this teacher keeps no lead)
+    dropped: bool  # the Kinect lost this frame: do not publish the skeleton
+    positions: np.ndarray  # (25, 3) as the Kinect reports them (noisy; NaN where lost)
+    states: np.ndarray  # (25,) uint8 tracking states
+    true_kinect: np.ndarray  # (25, 3) noise-free, Kinect frame
+    true_base: np.ndarray  # (25, 3) noise-free, base frame
+    hand_base: np.ndarray  # the demonstrating hand (Kinect HandRight/HandLeft joint)
+    hand_kinect: np.ndarray
+    block_base: np.ndarray  # the person's block centre
+    block_kinect: np.ndarray
+    grasping: bool
+    phase: Phase
+    demo: int  # index of the demonstration under way, -1 between them
+    q_command: np.ndarray = field(default_factory=lambda: NO_ROBOT.copy())
+    q_intended: np.ndarray = field(default_factory=lambda: NO_ROBOT.copy())
+    robot_hand_intended: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    arm_angles: ArmAngles | None = None  # the person's own arm (rad)
+    bow: float = 0.0  # trunk pitch (rad)
+
+    def puppet_points(self) -> dict[str, np.ndarray]:
+        """Base-frame points for Simulator.pose_puppet / PuppetState."""
+        return {k: self.true_base[J[v]] for k, v in PUPPET_JOINTS.items()}
+
+
+@dataclass(frozen=True)
+class HumanTeacherConfig:
+    """The session: who (``seed``, or a given ``person``), what (``arm``, the block's
+    ``block_start``), the Kinect, the timing between demonstrations and the feedback."""
+
+    seed: int = 0
+    arm: str = "right"  # the task arm; the person reaches with the same-side hand ...
+    mirror: bool = False  # ... or the other one, when the mapper mirrors
+    person: Person | None = None  # None: sampled from the seed
+    block_start: tuple[float, float, float] = (1.40, 0.055, -0.1675)  # the person's block
+    block_jitter: float = 0.01  # m, where the person puts it back (x, y uniform +-)
+    block_offset: tuple[float, float, float] = (0.01, 0.035, -0.025)  # held block from the hand
+    #   joint: forward, inward, up in the person's horizontal frame (beside the fist)
+    hand_pitch: float = math.radians(45)  # the hand points forward, this far down
+    table_gap: float = 0.22  # m, pelvis behind the table's edge
+    rate_hz: float = 30.0
+    noise: bool = True  # False: exact skeletons, no inferred joints, no drops, no jitter
+    noise_scale: float = 1.0
+    drop_rate: float = DROP_RATE
+    lost_rate: float = 0.0
+    lead_in_s: float = 3.0  # standing at rest before the first demonstration
+    pause_s: float = 2.0  # at rest between demonstrations
+    contact_distance: float = 0.10  # m, hand-block distance that counts as "at the block"
+    feedback: bool = True  # the person watches the robot and adapts
+    scene: Scene = field(default_factory=Scene)
+    reach: Reach = field(default_factory=Reach)
+
+    def __post_init__(self) -> None:
+        if self.arm not in ARMS:
+            raise ValueError(f"arm must be one of {ARMS}, got {self.arm!r}")
+        for name in ("rate_hz", "contact_distance", "table_gap"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        for name in ("noise_scale", "lead_in_s", "pause_s", "block_jitter"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if not all(math.isfinite(v) for v in self.block_start):
+            raise ValueError(f"block_start must be finite, got {self.block_start!r}")
+
+
+class HumanTeacher:
+    """A person teaching "carry my block onto my target" ``demos`` times (see the module)."""
+
+    def __init__(self, config: HumanTeacherConfig | None = None, demos: int = 3) -> None:
+        self.config = cfg = config or HumanTeacherConfig()
+        if demos < 0:
+            raise ValueError("demos must be >= 0")
+        self.demos = demos
+        self.arm = cfg.arm
+        self.human_arm = cfg.arm if not cfg.mirror else ("left" if cfg.arm == "right" else "right")
+        self.hand_joint = J["HandRight" if self.human_arm == "right" else "HandLeft"]
+        self.person = cfg.person or Person.sample(np.random.default_rng([cfg.seed, 2]),
+                                                  self.human_arm)
+        self.lengths = ArmLengths.of(self.person.segments)
+        r_opt = quat_to_matrix(np.asarray(cfg.scene.camera_orientation, dtype=float))
+        self.kinect_rotation = r_opt @ KINECT_FROM_OPTICAL
+        self.kinect_origin = np.asarray(cfg.scene.camera_position, dtype=float)
+        self.noise = KinectNoise(cfg, np.random.default_rng([cfg.seed, 1])) if cfg.noise \
+            else None
+        self._rng = np.random.default_rng([cfg.seed, 3])
+        self.target = np.asarray(cfg.scene.target, dtype=float)
+        self.watcher = Watcher(self, enabled=cfg.feedback)
+        self.truth: list[DemoTruth] = []
+        self._plans: list[DemoPlan] = []
+        self._frame = 0
+        self._next_t = 0.0
+        self._prev_dropped = False
+        self._block = np.full(3, np.nan)
+        self._block_demo = -1
+        self._idle_stance = self.stance_for(self.person, np.asarray(cfg.block_start))
+
+    # ------------------------------------------------------------------ frames of reference
+    def to_kinect(self, p_base: np.ndarray) -> np.ndarray:
+        return (np.asarray(p_base) - self.kinect_origin) @ self.kinect_rotation
+
+    def to_base(self, p_kinect: np.ndarray) -> np.ndarray:
+        return np.asarray(p_kinect) @ self.kinect_rotation.T + self.kinect_origin
+
+    # ------------------------------------------------------------------ where and how
+    def _horizontal(self, stance: Stance) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        f, left, up = stance.axes
+        inward = left if self.human_arm == "right" else -left
+        return f, inward, up
+
+    def block_offset(self, stance: Stance) -> np.ndarray:
+        """Held block centre minus hand joint, base frame."""
+        f, inward, up = self._horizontal(stance)
+        fwd, inw, rise = self.config.block_offset
+        return fwd * f + inw * inward + rise * up
+
+    def hand_dir(self, stance: Stance) -> np.ndarray:
+        f, inward, up = self._horizontal(stance)
+        p = self.config.hand_pitch
+        v = math.cos(p) * f - math.sin(p) * up + 0.2 * inward
+        return v / np.linalg.norm(v)
+
+    def stance_for(self, person: Person, block: np.ndarray) -> Stance:
+        """Where the person stands for a block at ``block`` and the target: behind the
+        table's edge, the working shoulder a little outside the middle of the two, then
+        stepping closer if even fully bowed either would be out of comfortable reach."""
+        cfg, scene = self.config, self.config.scene
+        yaw = scene.facing_yaw
+        probe = Stance((0.0, 0.0), yaw, 0.0, person.knee_bend, scene.floor_z)
+        f, left, _ = probe.axes
+        outward = -left if self.human_arm == "right" else left
+        mid = 0.5 * (block + self.target)
+        back, side = person.stance_offset
+        x = scene.table_edge_x + cfg.table_gap + back
+        y = float(mid[1] + (0.03 - person.segments["shoulder_width"] / 2) * outward[1] + side)
+        stance = Stance((x, y), yaw, person.bow, person.knee_bend, scene.floor_z)
+        for _ in range(10):
+            worst = 0.0
+            for p in (block, self.target + np.array([0, 0, STACK_HEIGHT])):
+                hand = p - self.block_offset(stance)
+                wrist = hand - person.segments["hand"] * self.hand_dir(stance)
+                bowed = Stance(stance.xy, yaw, cfg.reach.max_bow, stance.knee_bend, stance.floor_z)
+                d = np.linalg.norm(wrist - shoulder_of(person, bowed, self.human_arm))
+                worst = max(worst, float(d) - cfg.reach.comfort * (
+                    person.segments["upper_arm"] + person.segments["forearm"]))
+            if worst <= 0:
+                break
+            # A step towards the table (the person's forward).
+            xy = np.asarray(stance.xy) + (worst + 0.02) * f[:2]
+            stance = Stance((float(xy[0]), float(xy[1])), yaw, stance.bow, stance.knee_bend,
+                            stance.floor_z)
+        return stance
+
+    def rest_hand(self, block: np.ndarray, stance: Stance) -> np.ndarray:
+        """The hand at rest: above and nearer the body than the block and the target."""
+        f, _, up = stance.axes
+        return 0.5 * (block + self.target) - 0.15 * f + 0.24 * up
+
+    # ------------------------------------------------------------------ the plan
+    @property
+    def planned(self) -> int:
+        return len(self._plans)
+
+    def plan(self, index: int) -> DemoPlan:
+        """Demonstration ``index``, planned with the person's habits as they are when it is
+        first asked for (adaptations change the habits of the demonstrations after)."""
+        if not 0 <= index < self.demos:
+            raise IndexError(f"demonstration {index} out of range (the teacher gives {self.demos})")
+        while len(self._plans) <= index:
+            self._plans.append(self._make_plan(len(self._plans)))
+        return self._plans[index]
+
+    def plan_steps(self, index: int) -> Iterator[None]:
+        """Plan ``index`` (and those before it): it is cheap, so in one step."""
+        self.plan(index)
+        yield
+
+    def _make_plan(self, index: int) -> DemoPlan:
+        cfg, rng = self.config, self._rng
+        person = self.watcher.person
+        t_start = self._start_of(index)
+        block = np.asarray(cfg.block_start, dtype=float).copy()
+        block[:2] += rng.uniform(-cfg.block_jitter, cfg.block_jitter, 2)
+        block[2] = cfg.scene.table_z + BLOCK_HALF_HEIGHT
+        stance = self.watcher.stance(self.stance_for(person, block))
+        placed = self.target + np.array([0.0, 0.0, STACK_HEIGHT])
+        offset = self.block_offset(stance)
+        rest = self.rest_hand(block, stance)
+        segs, events = plan_segments(person, rest, block - offset, placed - offset, rng,
+                                     speed=person.speed * self.watcher.speed_gain)
+        total = segs[-1].t1
+        noise = MotorNoise(rng, total, person.motor_noise if cfg.noise else 0.0)
+        return DemoPlan(index, t_start, segs, block, placed, stance, noise, events)
+
+    def demo_start(self, index: int) -> float:
+        return self.plan(index).t_start
+
+    def duration(self, index: int) -> float:
+        return self.plan(index).duration
+
+    @property
+    def end_time(self) -> float:
+        return self.demo_start(self.demos - 1) + self.duration(self.demos - 1) \
+            if self.demos else 0.0
+
+    def _start_of(self, index: int) -> float:
+        """When demonstration ``index`` starts: needs only the plans before it."""
+        if index == 0:
+            return self.config.lead_in_s
+        prev = self.plan(index - 1)
+        return prev.t_start + prev.duration + self.config.pause_s
+
+    def active(self, t: float) -> tuple[int, float]:
+        """(demo index, time within it) at teacher time ``t``, or (-1, 0) between demos.
+        Plans a demonstration only once it has started, so that it is made with the habits
+        the person has by then."""
+        k = -1
+        for i in range(self.demos):
+            if (self._plans[i].t_start if i < len(self._plans) else self._start_of(i)) > t:
+                break
+            k = i
+        if k < 0:
+            return -1, 0.0
+        plan = self.plan(k)
+        tk = t - plan.t_start
+        return (k, tk) if tk < plan.duration else (-1, 0.0)
+
+    # ------------------------------------------------------------------ the robot
+    def feedback(self, t: float, position: np.ndarray) -> float:
+        """The robot's measured gripper (base frame) at teacher time ``t``; the person sees it
+        late and coarsely and may adapt (:class:`~sim_bridge.human.adapt.Watcher`). Returns
+        the gripper's distance (m) from where the person expects it (NaN when they expect
+        nothing)."""
+        return self.watcher.see(t, np.asarray(position, dtype=float))
+
+    @property
+    def feedback_log(self):  # noqa: ANN201 - duck-typed FeedbackLog (len, arrays())
+        return self.watcher.log
+
+    @property
+    def adaptations(self) -> list[Adaptation]:
+        return self.watcher.adaptations
+
+    # ------------------------------------------------------------------ frames
+    @property
+    def next_time(self) -> float:
+        return self._next_t
+
+    @property
+    def finished(self) -> bool:
+        return self.planned >= self.demos and self._next_t >= self.end_time
+
+    def posture(self, demo: int, tau: float) -> tuple[np.ndarray, float, Phase, Stance,
+                                                      np.ndarray]:
+        """Skeleton (25, 3, base), bow, phase, stance and the hand target at ``tau`` into
+        ``demo`` (or at rest, ``demo`` < 0)."""
+        if demo >= 0:
+            plan = self.plan(demo)
+            hand, _, phase = plan.hand(tau)
+            ideal = plan.segment_at(tau).at(tau)[0]
+            stance = plan.stance
+        else:
+            idx = min(len(self._plans), self.demos) - 1
+            plan = self._plans[idx] if idx >= 0 else None
+            stance = plan.stance if plan is not None else self._idle_stance
+            block = plan.block_start if plan is not None else np.asarray(self.config.block_start)
+            hand = ideal = self.rest_hand(block, stance)
+            phase = "rest" if plan is not None else "idle"
+        person = self.watcher.person
+        hand_dir = self.hand_dir(stance)
+        bow = self.config.reach.bow_for(person, stance, self.human_arm,
+                                        ideal - person.segments["hand"] * hand_dir)
+        stance = Stance(stance.xy, stance.yaw, bow, stance.knee_bend, stance.floor_z)
+        pts = trunk(person, stance)
+        f, left, up = trunk_frame(stance)
+        side, other = self.human_arm, ("left" if self.human_arm == "right" else "right")
+        sol = solve_arm(pts[ARM_CHAIN[side][0]], ArmFrame.of(f, left, up, side), self.lengths,
+                        hand, hand_dir, person.swivel)
+        pts[list(ARM_CHAIN[side])] = sol.points
+        pts[list(ARM_CHAIN[other])] = forward_kinematics(
+            pts[ARM_CHAIN[other][0]], ArmFrame.of(f, left, up, other), self.lengths, IDLE_ARM)
+        self._last_solution = sol
+        return pts, bow, phase, stance, hand
+
+    def step(self) -> TeacherFrame:
+        """The next Kinect frame (also when dropped: then ``dropped`` is set and the truth
+        still advances)."""
+        cfg = self.config
+        t = self._next_t
+        index = self._frame
+        self._frame += 1
+        jitter = self.noise.jitter() if self.noise is not None else 0.0
+        self._next_t = self._frame / cfg.rate_hz + jitter
+        dropped = self.noise is not None and not self._prev_dropped and self.noise.drop()
+        self._prev_dropped = dropped
+        demo, tau = self.active(t)
+        true_base, bow, phase, stance, _ = self.posture(demo, tau)
+        hand = true_base[self.hand_joint]
+        grasping = phase in GRASPING_PHASES
+        self._update_block(demo, hand, grasping, stance)
+        self._update_truth(demo, t, hand, phase)
+        self.watcher.observe_person(t, demo, tau, hand)
+        true_kinect = self.to_kinect(true_base)
+        if self.noise is not None:
+            positions, states = self.noise.apply(true_kinect)
+        else:
+            positions, states = true_kinect.copy(), np.full(N_JOINTS, TRACKED, np.uint8)
+        return TeacherFrame(
+            index=index, t=t, plan_time=t, dropped=dropped, positions=positions, states=states,
+            true_kinect=true_kinect, true_base=true_base, hand_base=hand.copy(),
+            hand_kinect=true_kinect[self.hand_joint].copy(), block_base=self._block.copy(),
+            block_kinect=self.to_kinect(self._block), grasping=grasping, phase=phase,
+            demo=demo, arm_angles=self._last_solution.angles, bow=bow)
+
+    def _update_block(self, demo: int, hand: np.ndarray, grasping: bool,
+                      stance: Stance) -> None:
+        if demo >= 0 and demo != self._block_demo:
+            # A new demonstration: the person has put the block back at its start.
+            self._block_demo = demo
+            self._block = self.plan(demo).block_start.copy()
+        elif self._block_demo < 0 and np.isnan(self._block).all():
+            self._block = (self.plan(0).block_start.copy() if self.demos
+                           else np.asarray(self.config.block_start, dtype=float))
+        if grasping:
+            self._block = hand + self.block_offset(stance)  # a rigid grip
+
+    def _update_truth(self, demo: int, t: float, hand: np.ndarray, phase: Phase) -> None:
+        """Events at their exact plan times (not rounded to frames); contact at the first
+        frame the hand is near the block."""
+        if demo < 0:
+            return
+        plan = self.plan(demo)
+        if demo >= len(self.truth):
+            self.truth.append(DemoTruth(demo, plan.t_start, plan.t_start + plan.duration,
+                                        block_start=plan.block_start.copy()))
+        truth = self.truth[demo]
+        for event in ("grasp", "lift", "placed", "release"):
+            if math.isnan(getattr(truth, event)) and t >= plan.t_start + plan.events[event]:
+                setattr(truth, event, plan.t_start + plan.events[event])
+        near = float(np.linalg.norm(hand - self._block)) < self.config.contact_distance
+        if near and math.isnan(truth.contact) and phase in ("approach", "grasp"):
+            truth.contact = t
+        if phase in ("hold", "release") and np.isnan(truth.block_placed).all():
+            truth.block_placed = self._block.copy()
+
+    def frames(self, until: float | None = None) -> list[TeacherFrame]:
+        """Step until the last demonstration is over (or teacher time ``until``)."""
+        out = []
+        while (self._next_t < until) if until is not None else not self.finished:
+            out.append(self.step())
+        return out
