@@ -33,6 +33,7 @@ from scipy.optimize import least_squares
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from protocol import kinematics  # noqa: E402
 from protocol.baxter import LOWER, UPPER, forward_kinematics  # noqa: E402
 from services.executor import ik  # noqa: E402
 
@@ -50,7 +51,7 @@ def _workspace_down(n: int, rng: np.random.Generator) -> list[dict]:
         w = ik.solve_wrist_down(ARM, q, rng.uniform(-math.pi, math.pi))
         if w.ok:
             t = forward_kinematics(ARM, w.q)
-            out.append({"p": t[:3, 3], "R": ik.down_rotation(ik.hand_yaw(t[:3, :3]))})
+            out.append({"p": t[:3, 3], "R": kinematics.down_rotation(kinematics.hand_yaw(t[:3, :3]))})
     return out
 
 
@@ -58,7 +59,7 @@ def _random_pose(n: int, rng: np.random.Generator) -> list[dict]:
     out: list[dict] = []
     while len(out) < n:
         t = forward_kinematics(ARM, rng.uniform(LOWER, UPPER))
-        if math.degrees(ik.down_angle(t[:3, :3])) < 30.0:
+        if math.degrees(kinematics.down_angle(t[:3, :3])) < 30.0:
             out.append({"p": t[:3, 3], "R": t[:3, :3]})
     return out
 
@@ -71,14 +72,14 @@ def _position_only(n: int, rng: np.random.Generator) -> list[dict]:
 def _unreachable() -> list[dict]:
     pts = [(2.0, -1.0, 0.0), (0.0, -0.22, 2.0), (0.90, -0.20, -0.15), (0.85, -0.60, -0.15),
            (0.95, 0.0, 0.0)]
-    return [{"p": np.array(p), "R": ik.down_rotation(0.0)} for p in pts]
+    return [{"p": np.array(p), "R": kinematics.down_rotation(0.0)} for p in pts]
 
 
 def _errors(q: np.ndarray, tgt: dict) -> tuple[float, float]:
     t = forward_kinematics(ARM, q)
     pe = float(np.linalg.norm(t[:3, 3] - tgt["p"]))
     oe = 0.0 if tgt["R"] is None else float(np.linalg.norm(
-        ik.rotation_log(tgt["R"] @ t[:3, :3].T)))
+        kinematics.rotation_log(tgt["R"] @ t[:3, :3].T)))
     return pe, oe
 
 
@@ -97,21 +98,21 @@ def _scipy(tgt: dict) -> np.ndarray | None:
     rows = 3 if r_t is None else 6
 
     def fun(q: np.ndarray) -> np.ndarray:
-        hand = ik.fk_hand(ARM, q)
+        hand = kinematics.fk_hand(ARM, q)
         e = p_t - hand[:3, 3]
         if r_t is None:
             return e
-        return np.concatenate([e, w * ik.rotation_log(r_t @ hand[:3, :3].T)])
+        return np.concatenate([e, w * kinematics.rotation_log(r_t @ hand[:3, :3].T)])
 
     def jac(q: np.ndarray) -> np.ndarray:
-        j = -ik.jacobian(ik.fk_all(ARM, q))[:rows]
+        j = -kinematics.jacobian(kinematics.fk_all(ARM, q))[:rows]
         if rows == 6:
             j[3:] *= w
         return j
 
     # Same seeds as ours: seed (neutral), rest (same here), then the same random restarts.
     # The reach-sphere test is ours; give scipy the same early exit so refusals compare fairly.
-    if np.linalg.norm(p_t - ik._chain(ARM).shoulder) > ik._chain(ARM).max_reach:
+    if np.linalg.norm(p_t - kinematics.chain(ARM).shoulder) > kinematics.chain(ARM).max_reach:
         return None
     seed = ik.neutral_down(ARM)
     for q0 in ik._seeds(seed, seed, np.ones(7, bool), cfg):

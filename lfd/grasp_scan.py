@@ -42,6 +42,7 @@ import mujoco  # noqa: E402
 from protocol import (
     baxter,  # noqa: E402
     cameras,  # noqa: E402
+    kinematics,  # noqa: E402
 )
 from services.executor import ik, motions  # noqa: E402
 from services.perception import recogniser as rec  # noqa: E402
@@ -181,7 +182,7 @@ def true_pose(sim: Simulator, body: str) -> PlanarPose:
 def hand_planar(sim: Simulator, arm: str) -> PlanarPose:
     """The hand's measured x, y and yaw (the gripper pointing down)."""
     hand = sim.hand_pose(arm)
-    yaw = ik.hand_yaw(cameras.quat_to_matrix(hand.quaternion))
+    yaw = kinematics.hand_yaw(cameras.quat_to_matrix(hand.quaternion))
     return PlanarPose(float(hand.position[0]), float(hand.position[1]), yaw)
 
 
@@ -288,7 +289,7 @@ def camera_offset(sim: Simulator, cfg: ScanConfig) -> np.ndarray:
 def hand_for_camera(sim: Simulator, cfg: ScanConfig, xy: Sequence[float], bench_z: float) -> np.ndarray:
     """Hand position that puts the wrist camera over ``xy`` at the scan height (gripper down
     at ``cfg.hand_yaw``)."""
-    off = ik.down_rotation(cfg.hand_yaw) @ camera_offset(sim, cfg)
+    off = kinematics.down_rotation(cfg.hand_yaw) @ camera_offset(sim, cfg)
     return np.array([xy[0], xy[1], bench_z + cfg.camera_height]) - off
 
 

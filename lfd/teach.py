@@ -1,23 +1,32 @@
 """``lfd teach``: a synthetic teaching session, segmented live (thesis §5.2.1).
 
 One process, one loopback Zenoh bus, every node an asyncio task: the simulator bridge
-(scene_teach), the synthetic teacher, the smoother, the mapper, the executor (it forwards
+(scene_teach), the synthetic teacher (``--teacher``: the human one or the robot-inverse test
+tool; ``--no-feedback``: the person does not adapt to the robot), the smoother, the mapper,
+the executor (it forwards
 the mapped joints through its safety layer while following), perception (the head camera
 sees the person's red block and blue target) and the sequencer, which runs the teach state
 of the task machine: it puts the executor in follow mode (again if a deadman ends it),
 pairs smoothed skeletons with detections by stamp, segments them
 (:mod:`statemachine.pairing`, :mod:`statemachine.segmenter`) and publishes ``task/segment``.
-A small operator node sends the ``teach`` command, prints each demonstration's start, end
-and duration and exits 0 once ``--demos`` demonstrations have ended (1 on timeout or when
-the teacher has finished with ends still missing, 2 when a node is missing).
+The learner cuts each demonstration out of the mapped joints and checks that the robot can
+reproduce it safely (:mod:`services.learner.feasibility`: joint limits, table, speed); a
+refused one is not counted, and the sequencer waits for another. A small operator node sends
+the ``teach`` command, prints each demonstration's start, end, duration and verdict (a
+refusal with its reasons) and exits 0 once ``--demos`` demonstrations have been accepted (1
+on timeout or when the teacher has finished with demonstrations still missing, 2 when a node
+is missing).
 
-No learner runs: the sequencer counts each ended demo as stored (``wait_demo_stored``
-false) and, after the last one, enters ``learn`` and says so once on ``task/cmd``; nobody
-answers and the session ends right after that last end anyway.
+The learner's store is a temporary directory, removed at the end (``TeachOptions.data_dir``
+keeps it); after the last demonstration the sequencer enters ``learn`` and says so once on
+``task/cmd``, and the session ends right after that anyway.
 
 Settings that differ from the nodes' defaults are in ``deploy/sessions/teach.toml``, each
-with its why (perception's colours and blob count for scene_teach, no wrist cameras, no
-learner to wait for); the command's options go on top (:func:`build_nodes`).
+with its why (perception's colours and blob count for scene_teach, no wrist cameras); the
+command's options go on top (:func:`build_nodes`). ``--video``
+films the session the way ``lfd follow --video`` does: the simulator bridge writes its
+overview camera (``video_path``), which in scene_teach shows the person across the table
+beside the robot.
 
 ``lfd/cli.py`` calls :func:`register` with its subparsers.
 """
@@ -29,9 +38,12 @@ import asyncio
 import contextlib
 import logging
 import math
+import shutil
+import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -55,7 +67,9 @@ FINISHED_GRACE_S = 10.0
 
 class TeachOperator(Node):
     """Starts teaching (the ``teach`` command, again until the sequencer is in teach), prints
-    the segments and finishes after ``demos`` ends."""
+    the segments and the verdicts, and finishes after ``demos`` accepted demonstrations (the
+    sequencer's ``demo_stored`` transitions; a ``demo_refused`` one is printed with its
+    reasons and not counted)."""
 
     kind = "teach_operator"
     inputs = ("task_segment", "task_status")
@@ -76,6 +90,8 @@ class TeachOperator(Node):
         self.grace_s = grace_s
         self.segments: list[SegmentEvent] = []
         self.ends = 0
+        self.accepted: list[str] = []  # demo ids the learner stored
+        self.refused: list[tuple[str, str]] = []  # (demo id, why) of the refused ones
         self._starts: dict[str, int] = {}
         self.teaching = asyncio.Event()  # the sequencer reported a teach state
         self.armed = asyncio.Event()  # ... and perception sees the block (teach/armed)
@@ -91,6 +107,19 @@ class TeachOperator(Node):
             self.teaching.set()
         if msg.state == "teach/armed":
             self.armed.set()
+        if msg.detail.get("repeat") == "1":
+            return  # the periodic repeat of a status already seen
+        if msg.trigger == "demo_stored":
+            self.accepted.append(msg.cause)
+            self.printer(f"{msg.cause}: accepted ({len(self.accepted)} of {self.want})")
+            if len(self.accepted) >= self.want:
+                self._done.set()
+        elif msg.trigger == "demo_refused":
+            demo_id = msg.detail.get("refused_demo", "")
+            self.refused.append((demo_id, msg.cause))
+            n = list(self._starts).index(demo_id) + 1 if demo_id in self._starts else "?"
+            self.printer(f"demonstration {n} ({demo_id}) refused: {msg.cause}; "
+                         "demonstrate again")
 
     def on_segment(self, key: str, ev: SegmentEvent) -> None:
         self.segments.append(ev)
@@ -103,8 +132,6 @@ class TeachOperator(Node):
                      f"duration {(ev.end_stamp_ns - start) * 1e-9:.3f} s")
         if ev.event == "end":
             self.ends += 1
-            if self.ends >= self.want:
-                self._done.set()
 
     async def main(self) -> int:
         deadline = time.monotonic() + self.timeout_s if self.timeout_s else math.inf
@@ -112,13 +139,15 @@ class TeachOperator(Node):
         while not self._done.is_set():
             now = time.monotonic()
             if now > deadline:
-                self.printer(f"timeout: {self.ends} of {self.want} demonstrations segmented")
+                self.printer(f"timeout: {self.ends} of {self.want} demonstrations segmented, "
+                             f"{len(self.accepted)} accepted")
                 return 1
             if self.teacher_finished is not None and self.teacher_finished():
                 finished_at = min(finished_at, now)
                 if now - finished_at >= self.grace_s:
                     self.printer(f"the teacher has finished its demonstrations: {self.ends} of "
-                                 f"{self.want} segmented ({self._aborts()})")
+                                 f"{self.want} segmented, {len(self.accepted)} accepted "
+                                 f"({self._aborts()})")
                     return 1
             if not self.teaching.is_set():
                 # Repeated until the sequencer says it teaches: the first one may go out
@@ -130,14 +159,15 @@ class TeachOperator(Node):
 
     def _aborts(self) -> str:
         aborts = [ev.reason for ev in self.segments if ev.event == "abort"]
-        return f"aborted: {', '.join(aborts)}" if aborts else "none aborted"
+        text = f"aborted: {', '.join(aborts)}" if aborts else "none aborted"
+        return f"{text}, {len(self.refused)} refused" if self.refused else text
 
 
 # --------------------------------------------------------------------------- assembly
 
 
 SESSION_NODES = ("sim_bridge", "teacher", "smoother", "mapper", "executor", "perception",
-                 "sequencer")  # what a teaching session runs, by registry name
+                 "learner", "sequencer")  # what a teaching session runs, by registry name
 
 
 SESSIONS_DIR = Path(__file__).resolve().parents[1] / "deploy" / "sessions"
@@ -181,16 +211,19 @@ class TeachOptions:
     speed: float = 1.0
     arm: str = "right"
     noise: bool = True
-    closed_loop: bool = True
+    teacher: str = "robot_inverse"  # the teacher node's model: human or robot_inverse
+    feedback: bool = True  # the person adapts to what the robot does
     pause_s: float = 2.0
     timeout_s: float = 0.0  # wall seconds (0: derived from the number of demos)
+    data_dir: str = ""  # the learner's store ("": a temporary directory, removed at the end)
+    video: str = ""  # film the teaching (overview camera: person and robot) to this mp4
 
 
 TEACH_SESSION = session_file("teach")
 
 
 def sequencer_config(opt: TeachOptions) -> NodeConfig:
-    """The sequencer of a teaching session: teach only, no learner behind it."""
+    """The sequencer of a teaching session: teach, the learner judging each demonstration."""
     return make_config(TEACH_SESSION, "sequencer", arm=opt.arm,
                        hand_joint="HandRight" if opt.arm == "right" else "HandLeft",
                        machine={"demos_to_learn": opt.demos})
@@ -202,11 +235,12 @@ def node_configs(opt: TeachOptions) -> dict[str, NodeConfig]:
     check_session(TEACH_SESSION, SESSION_NODES)
     options: dict[str, dict[str, Any]] = {
         "sim_bridge": {"scene": opt.scene, "seed": opt.seed, "fast": opt.fast,
-                       "speed": opt.speed},
+                       "speed": opt.speed, "video_path": opt.video},
         "mapper": {"arms": [opt.arm]},
         "executor": {"arm": opt.arm},
-        "teacher": {"seed": opt.seed, "demos": opt.demos, "arm": opt.arm, "noise": opt.noise,
-                    "closed_loop": opt.closed_loop, "pause_s": opt.pause_s},
+        "learner": {"arm": opt.arm, **({"data_dir": opt.data_dir} if opt.data_dir else {})},
+        "teacher": {"model": opt.teacher, "seed": opt.seed, "demos": opt.demos, "arm": opt.arm,
+                    "noise": opt.noise, "feedback": opt.feedback, "pause_s": opt.pause_s},
     }
     return {name: sequencer_config(opt) if name == "sequencer"
             else make_config(TEACH_SESSION, name, **options.get(name, {}))
@@ -218,13 +252,24 @@ def build_nodes(opt: TeachOptions, bus: BusConfig) -> dict[str, Node]:
     configs = node_configs(opt)
     return {name: node_class(name)(configs[name], bus)
             for name in ("sim_bridge", "smoother", "mapper", "executor", "perception",
-                         "sequencer", "teacher")}
+                         "learner", "sequencer", "teacher")}
 
 
 async def run_session(opt: TeachOptions, bus: BusConfig,
                       printer: Callable[[str], None] = print) -> tuple[int, dict[str, Node]]:
-    """Run a teaching session until ``opt.demos`` demonstrations ended; (exit code, the
-    nodes by name, the operator included)."""
+    """Run a teaching session until ``opt.demos`` demonstrations were accepted; (exit code,
+    the nodes by name, the operator included)."""
+    scratch = None if opt.data_dir else tempfile.mkdtemp(prefix="lfd-teach-")
+    try:
+        return await _run_session(replace(opt, data_dir=opt.data_dir or str(scratch)), bus,
+                                  printer)
+    finally:
+        if scratch is not None:
+            shutil.rmtree(scratch, ignore_errors=True)
+
+
+async def _run_session(opt: TeachOptions, bus: BusConfig,
+                       printer: Callable[[str], None]) -> tuple[int, dict[str, Node]]:
     nodes = build_nodes(opt, bus)
     timeout = opt.timeout_s or 60.0 + 20.0 * opt.demos / (opt.speed if not opt.fast else 1.0)
     skill = getattr(nodes["sequencer"].config, "skill", "assembly")
@@ -233,8 +278,8 @@ async def run_session(opt: TeachOptions, bus: BusConfig,
                                                  teacher_finished=lambda: person.finished)
     tasks: dict[str, asyncio.Task[int]] = {}
     try:
-        for name in ["sim_bridge", "smoother", "mapper", "executor", "perception", "sequencer",
-                     "operator"]:
+        for name in ["sim_bridge", "smoother", "mapper", "executor", "perception", "learner",
+                     "sequencer", "operator"]:
             tasks[name] = asyncio.create_task(nodes[name].run(install_signals=False))
             await wait_running(nodes[name], tasks[name])
         # The teacher starts once the sequencer is teaching and perception sees the block
@@ -253,8 +298,8 @@ async def run_session(opt: TeachOptions, bus: BusConfig,
                 printer(f"node {name} stopped early: {exc!r}" if exc else f"node {name} stopped")
     finally:
         # Upstream first, each awaited, so no node publishes into one already gone.
-        for name in ["teacher", "sequencer", "smoother", "mapper", "executor", "perception",
-                     "sim_bridge", "operator"]:
+        for name in ["teacher", "sequencer", "learner", "smoother", "mapper", "executor",
+                     "perception", "sim_bridge", "operator"]:
             nodes[name].stop()
             if name in tasks:
                 with contextlib.suppress(Exception):
@@ -292,18 +337,35 @@ def tracking_summary(nodes: dict[str, Node]) -> str:
 # --------------------------------------------------------------------------- command line
 
 
+TEACHER_CHOICES = ("human", "robot-inverse")  # --teacher, as the teacher node's models
+
+
+def teach_options(args: argparse.Namespace) -> TeachOptions:
+    """The session ``lfd teach ARGS`` runs (an error names a bad --video)."""
+    if args.video and Path(args.video).suffix.lower() != ".mp4":
+        raise ValueError(f"--video takes an .mp4 file, got {args.video!r}")
+    return TeachOptions(demos=args.demos, seed=args.seed, scene=args.scene, fast=args.fast,
+                        speed=args.speed, arm=args.arm, noise=not args.no_noise,
+                        teacher=args.teacher.replace("-", "_"), feedback=not args.no_feedback,
+                        pause_s=args.pause, timeout_s=args.timeout, video=args.video)
+
+
 def cmd_teach(args: argparse.Namespace) -> int:
-    opt = TeachOptions(demos=args.demos, seed=args.seed, scene=args.scene, fast=args.fast,
-                       speed=args.speed, arm=args.arm, noise=not args.no_noise,
-                       closed_loop=not args.open_loop, pause_s=args.pause,
-                       timeout_s=args.timeout)
+    try:
+        opt = teach_options(args)
+    except ValueError as err:
+        print(f"lfd teach: {err}", file=sys.stderr)
+        return 2
     bus = BusConfig(port=args.port)
-    print(f"lfd teach: {opt.demos} demonstrations, seed {opt.seed}, scene {opt.scene}, "
+    print(f"lfd teach: {opt.demos} demonstrations by the {args.teacher} teacher (feedback "
+          f"{'on' if opt.feedback else 'off'}), seed {opt.seed}, scene {opt.scene}, "
           f"bus tcp/127.0.0.1:{args.port}", flush=True)
     code, nodes = run_node(run_session(opt, bus, lambda s: print(s, flush=True)))
     ends = sum(e.event == "end" for e in getattr(nodes["operator"], "segments", []))
     print(tracking_summary(nodes), flush=True)
     print(f"lfd teach: {ends} of {opt.demos} demonstrations segmented", flush=True)
+    if opt.video:
+        print(f"lfd teach: filmed the teaching to {opt.video}", flush=True)
     return code
 
 
@@ -325,7 +387,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--arm", choices=("right", "left"), default="right", help="robot arm taught")
     p.add_argument("--pause", type=float, default=2.0, help="rest between demonstrations (s)")
     p.add_argument("--no-noise", action="store_true", help="exact skeletons (no Kinect noise)")
-    p.add_argument("--open-loop", action="store_true", help="teacher ignores the robot's hand")
+    p.add_argument("--teacher", choices=TEACHER_CHOICES, default="robot-inverse",
+                   help="who teaches: human (a person's own arm and motion) or robot-inverse "
+                        "(the robot's IK path inverted into a skeleton; a test tool); default "
+                        "robot-inverse")
+    p.add_argument("--no-feedback", action="store_true",
+                   help="the person does not adapt to what the robot does")
+    p.add_argument("--video", default="", metavar="FILE.mp4",
+                   help="film the teaching (overview camera: the person and the robot side "
+                        "by side) to FILE.mp4")
     p.add_argument("--timeout", type=float, default=0.0, help="give up after S wall seconds")
     p.add_argument("--port", type=int, default=DEFAULT_PORT, help="bus port on 127.0.0.1")
     p.set_defaults(func=cmd_teach)

@@ -55,6 +55,7 @@ SPECS: tuple[KeySpec, ...] = (
     KeySpec("executor_goal", "executor/goal", m.ExecutorGoal, "command"),
     KeySpec("executor_result", "executor/result", m.ExecutorResult, "event"),
     KeySpec("demo", "learner/demos/{demo_id}", m.Demonstration, "query"),
+    KeySpec("demo_verdict", "learner/verdict", m.DemoVerdict, "event"),
     KeySpec("model", "learner/models/{skill}", m.SkillModel, "query"),
     KeySpec("trajectory", "learner/trajectory", m.Trajectory, "event"),
     KeySpec("health", "health/{node}", m.Health, "status"),
@@ -141,6 +142,7 @@ class Keys:
     executor_goal = property(lambda self: self.build("executor_goal"))
     executor_result = property(lambda self: self.build("executor_result"))
     trajectory = property(lambda self: self.build("trajectory"))
+    demo_verdict = property(lambda self: self.build("demo_verdict"))
     clock = property(lambda self: self.build("clock"))
     puppet = property(lambda self: self.build("puppet"))
     truth = property(lambda self: self.build("truth"))

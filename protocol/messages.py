@@ -319,6 +319,22 @@ class Demonstration(Message):
                 arr.expect((t, 3), name=field)
 
 
+class DemoVerdict(Message):
+    """The learner's verdict on one demonstration when it arrives (accepted and stored, or
+    refused, with every reason; services/learner/feasibility.py). ``demo_id`` is the id of the
+    segment events; ``stored_as`` says where it went: ``demos/<id>`` (learned from),
+    ``rejected/<id>`` (kept for inspection, never learned from) or "" (not stored)."""
+
+    demo_id: str
+    skill: str
+    arm: str = "right"
+    accepted: bool = True
+    reasons: list[str] = msgspec.field(default_factory=list)  # why refused, each with its number
+    figures: dict[str, float] = msgspec.field(default_factory=dict)  # what the check measured
+    notes: list[str] = msgspec.field(default_factory=list)  # checks that did not run, and why
+    stored_as: str = ""
+
+
 class FitReport(msgspec.Struct, kw_only=True):
     log_likelihood: float = math.nan
     n_iter: int = 0
@@ -460,7 +476,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
     for cls in (
         SkeletonFrame, JointState, EndpointState, CameraFrame, ObjectDetections, JointCommand,
         GripperCommand, Fault, Clock, PuppetState, SimTruth, MappedJoints, SegmentEvent,
-        Demonstration, SkillModel, Trajectory, TaskCommand, TaskStatus, ExecutorGoal,
-        ExecutorResult, Health, NodeInfo,
+        Demonstration, DemoVerdict, SkillModel, Trajectory, TaskCommand, TaskStatus,
+        ExecutorGoal, ExecutorResult, Health, NodeInfo,
     )
 }

@@ -113,6 +113,7 @@ TRANSITIONS: list[tuple[str, str, str | None, str | None]] = [
     ("timeout", "teach/placed", "teach/waiting", None),  # never stored (learner lost it): on
     ("demo_stored", "teach/placed", "learn", "enough_demos"),
     ("demo_stored", "teach/placed", "teach/waiting", None),
+    ("demo_refused", "teach/placed", "teach/waiting", None),  # not counted: demonstrate again
     # --- learning
     ("learned", "learn", "reproduce/pick/locate", "auto_reproduce"),
     ("learned", "learn", "idle", None),
@@ -519,6 +520,13 @@ class TaskMachine:
     async def demo_stored(self, demo_id: str) -> TransitionRecord:
         """The learner stored a demonstration; learning starts once enough are stored."""
         rec = await self._fire("demo_stored", demo_id)
+        assert rec is not None
+        return rec
+
+    async def demo_refused(self, reasons: str) -> TransitionRecord:
+        """The learner refused the demonstration (``reasons``: why, for the teacher); it does
+        not count towards ``demos_to_learn``, and teaching waits for another one."""
+        rec = await self._fire("demo_refused", reasons or "demo_refused")
         assert rec is not None
         return rec
 

@@ -1,7 +1,9 @@
 """Sequencer node: the task state machine and the segmenter, driven only by messages.
 
 In: ``task/cmd``, ``sensors/skeleton/smoothed`` and ``perception/objects`` (segmenter and
-object reports), ``learner/demos/*`` puts (demo stored), ``learner/models/{skill}`` or
+object reports), ``learner/demos/*`` puts (demo stored), ``learner/verdict`` (a demo refused:
+not counted, teaching waits for another; the status's cause says why and
+``detail["refused_demo"]`` which), ``learner/models/{skill}`` or
 ``learner/trajectory`` (learned), ``faults/learner`` (learn failed), ``executor/result``,
 liveliness ``alive/*``, ``clock``.
 Out: ``task/status`` (every transition; once at startup with trigger ``startup``; and the
@@ -40,6 +42,7 @@ import zenoh
 from protocol.kinect import JOINT_INDEX
 from protocol.messages import (
     Demonstration,
+    DemoVerdict,
     ExecutorAction,
     ExecutorGoal,
     ExecutorResult,
@@ -137,8 +140,8 @@ class SequencerNode(Node):
 
     kind = "sequencer"
     Config = SequencerConfig
-    inputs = ("task_cmd", "skeleton_smoothed", "objects", "executor_result", "demo", "model",
-              "trajectory", "fault", "alive", "clock")
+    inputs = ("task_cmd", "skeleton_smoothed", "objects", "executor_result", "demo",
+              "demo_verdict", "model", "trajectory", "fault", "alive", "clock")
     outputs = ("task_status", "task_segment", "executor_goal", "task_cmd", "fault")
     config: SequencerConfig
 
@@ -157,6 +160,7 @@ class SequencerNode(Node):
         self._timer: asyncio.Task[None] | None = None
         self._demo_id = ""  # demonstration being recorded ("" = none)
         self._demos = 0
+        self._refused_id = ""  # the demo of the latest demo_refused transition
         self._frame_ns = 0  # stamp of the last skeleton frame (stamps a discarded demo's abort)
         self._alive: set[str] = set()
         self._clock: tuple[int, float] | None = None  # (sim ns, monotonic when received)
@@ -178,6 +182,7 @@ class SequencerNode(Node):
         self.subscribe(self.keys.objects, self.on_objects, delivery="fifo", maxsize=300)
         self.subscribe(self.keys.executor_result, self.on_result)
         self.subscribe(self.keys.pattern("demo"), self.on_demo)
+        self.subscribe(self.keys.demo_verdict, self.on_verdict)
         self.subscribe(self.keys.model(c.skill), self.on_learned)
         self.subscribe(self.keys.trajectory, self.on_learned)
         self.subscribe(self.keys.fault(c.learner_node), self.on_learner_fault)
@@ -246,6 +251,18 @@ class SequencerNode(Node):
             return
         self._enqueue(lambda: self._if_state("teach/placed",
                                              lambda: self.machine.demo_stored(demo.demo_id)))
+
+    def on_verdict(self, key: str, verdict: DemoVerdict) -> None:
+        if verdict.skill != self.config.skill or verdict.accepted:
+            return  # an accepted demo counts when it is stored (on_demo)
+        why = "; ".join(verdict.reasons) or "refused by the learner"
+        self._enqueue(lambda: self._if_state("teach/placed",
+                                             lambda: self._demo_refused(verdict.demo_id, why)))
+
+    async def _demo_refused(self, demo_id: str, why: str) -> None:
+        self.log.warning("demo %s refused: %s; waiting for another demonstration", demo_id, why)
+        self._refused_id = demo_id
+        await self.machine.demo_refused(why)
 
     def on_learned(self, key: str, msg: SkillModel | Trajectory) -> None:
         if msg.skill != self.config.skill:
@@ -400,8 +417,11 @@ class SequencerNode(Node):
             if self._timer is not None:
                 self._timer.cancel()
                 self._timer = None
+        detail = self._detail()
+        if trigger == "demo_refused":
+            detail["refused_demo"] = self._refused_id
         self._status = TaskStatus(state=state, previous=previous, trigger=trigger, cause=cause,
-                                  progress=self._progress(), detail=self._detail())
+                                  progress=self._progress(), detail=detail)
         self._publish_status()
         if not entered:
             return  # an internal transition (e.g. block merged with B after release)

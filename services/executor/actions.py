@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from protocol import kinematics
 from protocol.baxter import arm_joint_names
 from protocol.messages import EndpointState, ObjectDetection, Trajectory
 from services.executor import ik, motions
@@ -90,7 +91,7 @@ class RobotIO(ABC):
         self.joint_names = arm_joint_names(settings.arm)
         self.limits = settings.safety_limits()
         self.table = settings.table_guard()
-        self._arm_poses = functools.partial(ik.fk_all, settings.arm)
+        self._arm_poses = functools.partial(kinematics.fk_all, settings.arm)
         self.safety = SafetyState()
         self.period = 1.0 / settings.command_rate_hz
         self._next_tick = -math.inf
@@ -234,11 +235,11 @@ class RobotIO(ABC):
 
     def tcp(self, q: np.ndarray | None = None) -> np.ndarray:
         """Tool point position from the measured joints (forward kinematics)."""
-        pose = ik.fk_hand(self.arm, self.q() if q is None else q)
+        pose = kinematics.fk_hand(self.arm, self.q() if q is None else q)
         return pose[:3, 3] + pose[:3, 2] * self.settings.tcp_offset
 
     def hand_yaw(self, q: np.ndarray | None = None) -> float:
-        return ik.hand_yaw(ik.fk_hand(self.arm, self.q() if q is None else q)[:3, :3])
+        return kinematics.hand_yaw(kinematics.fk_hand(self.arm, self.q() if q is None else q)[:3, :3])
 
     def press_force(self) -> float:
         """Force along the press axis (N, positive when pressing down), 0 without a reading."""
@@ -312,7 +313,7 @@ class ActionsBase:
         self._deadline = math.inf
         rest = ik.neutral_down(settings.arm)
         self.rest = rest
-        self.rest_yaw = ik.hand_yaw(ik.fk_hand(settings.arm, rest)[:3, :3])
+        self.rest_yaw = kinematics.hand_yaw(kinematics.fk_hand(settings.arm, rest)[:3, :3])
         self.home_q = np.array(settings.home, dtype=float) if settings.home else rest
         # The way the running goal went where there are two (ActionResult.path, path_reason).
         self.path_taken = ("", "")
@@ -450,7 +451,7 @@ class ActionsBase:
 
     def _a_offset(self, yaw: float) -> np.ndarray:
         """A's xy from the TCP for a hand pointing down at ``yaw`` (the in-hand estimate)."""
-        return (ik.down_rotation(yaw) @ self.memory.a_in_hand)[:2]
+        return (kinematics.down_rotation(yaw) @ self.memory.a_in_hand)[:2]
 
     def _check_holding(self, when: str) -> float:
         opening = self.robot.opening()

@@ -23,6 +23,7 @@ from typing import Literal
 
 import numpy as np
 
+from protocol import kinematics
 from protocol.baxter import LOWER, MAX_SPEED, UPPER
 from services.executor import ik
 
@@ -243,7 +244,7 @@ def transport_plan(arm: str, learned: np.ndarray, times: np.ndarray, q_after_gra
                             f"{excess:.3f} rad")
     arm4 = np.clip(arm4, LOWER[ARM4], UPPER[ARM4])
     s = _phase(len(times), times, "min_jerk")
-    yaw0 = ik.hand_yaw(ik.fk_hand(arm, qa)[:3, :3])
+    yaw0 = kinematics.hand_yaw(kinematics.fk_hand(arm, qa)[:3, :3])
     yaw1 = yaw0 + ik.wrap_angle(yaw - yaw0)
     q = np.empty((len(times), N_JOINTS))
     wrist = qa[WRIST].copy()
@@ -264,7 +265,7 @@ def transport_plan(arm: str, learned: np.ndarray, times: np.ndarray, q_after_gra
     if factor > 1.0:
         t = t * factor
         reason = f"slowed {factor:.2f}x to respect joint speed limits"
-    points = ik.fk_hand(arm, q)[:, :3, 3]
+    points = kinematics.fk_hand(arm, q)[:, :3, 3]
     return Plan(True, reason, t, q, points)
 
 

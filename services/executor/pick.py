@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 
+from protocol import kinematics
 from protocol.messages import ObjectDetection
 from services.executor import ik, motions
 from services.executor.actions import A, ActionFailed, ActionsBase, B, mm
@@ -103,10 +104,10 @@ class PickActions(ActionsBase):
         q_goal = self._solve(above, yaw)
         # Coming back from low down at the block (a grasp retry): straight up first, so the
         # fingers do not sweep the block sideways.
-        hand = ik.fk_hand(self.s.arm, r.q())
+        hand = kinematics.fk_hand(self.s.arm, r.q())
         tcp = r.tcp()
         if (tcp[2] < above[2] - 0.05 and np.linalg.norm(tcp[:2] - above[:2]) < 0.1
-                and ik.down_angle(hand[:3, :3]) < math.radians(10)):
+                and kinematics.down_angle(hand[:3, :3]) < math.radians(10)):
             r.gripper("open")
             up = r.tcp()
             up[2] = above[2]
@@ -156,7 +157,7 @@ class PickActions(ActionsBase):
             m.yaw_in_hand = ik.wrap_angle(2 * (m.a.yaw - m.grasp_yaw)) / 2  # mod pi
             # Where A sits in the hand: from A as located, except across the fingers
             # (hand y), where closing centres it.
-            rot = ik.fk_hand(self.s.arm, r.q())[:3, :3]
+            rot = kinematics.fk_hand(self.s.arm, r.q())[:3, :3]
             off = rot.T @ (np.asarray(m.a.position) - r.tcp())
             m.a_in_hand = np.array([off[0], 0.0, off[2]])
             detail["a_in_hand_x_mm"] = mm(off[0])

@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 
+from protocol import kinematics
 from protocol.messages import ObjectDetection, Trajectory
 from services.executor import ik, motions
 from services.executor.actions import PREMOVE_TOL, A, ActionFailed, ActionsBase, B, mm
@@ -62,7 +63,7 @@ class PlaceActions(ActionsBase):
             await self._run_plan(plan.times, plan.q)
             detail["move_s"] = round(float(plan.times[-1]), 3)
             # Lowest point of A on the way, over B's stud tops (a path that sags is reported).
-            z_min = float((ik.fk_hand(self.s.arm, plan.q)[:, 2, 3]).min()) - self.s.tcp_offset
+            z_min = float((kinematics.fk_hand(self.s.arm, plan.q)[:, 2, 3]).min()) - self.s.tcp_offset
             detail["min_tcp_z"] = round(z_min, 4)
         else:
             self.path_taken = (MIN_JERK, why)

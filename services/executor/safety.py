@@ -374,7 +374,7 @@ GRIPPER_POINTS = np.array(
     [[x, y, 0.068] for x in (-0.01, 0.01) for y in (-0.054, 0.054)]
     + [[x, y, 0.04] for x in (-0.025, 0.025) for y in (-0.055, 0.055)]
     + [[0.0, 0.0, 0.07], [0.0, 0.0, 0.0]])
-# Joint frames (indices into ik.fk_all's poses) whose origins must stay above it too: W0
+# Joint frames (indices into kinematics.fk_all's poses) whose origins must stay above it too: W0
 # (mid forearm) and W1 (the wrist).
 GUARDED_FRAMES = (4, 5)
 
@@ -404,7 +404,7 @@ class TableGuard:
 def table_margin(poses: np.ndarray, guard: TableGuard) -> float:
     """How far (m) the lowest guarded point over the table is above ``z + clearance``
     (negative: inside the keep-out); +inf when no point is over the table. ``poses`` are
-    the arm's frames (8, 4, 4) in the base frame as ``ik.fk_all`` gives them, the hand last."""
+    the arm's frames (8, 4, 4) in the base frame as ``kinematics.fk_all`` gives them, the hand last."""
     hand = poses[-1]
     pts = np.concatenate((GRIPPER_POINTS @ hand[:3, :3].T + hand[:3, 3],
                           poses[GUARDED_FRAMES, :3, 3]))
@@ -436,7 +436,7 @@ def keep_above_table(cmd: SafeCommand, q_from: np.ndarray | None, q_measured: np
     joint's rest of the step that keeps the arm out, so it slides along the keep-out (a hand
     over the table still moves sideways and up) instead of stopping dead. A step that starts
     inside the keep-out (an arm that was already low) may not go deeper, so it can always
-    climb out. ``arm_poses(q)`` is the forward kinematics (``ik.fk_all``). Held commands and
+    climb out. ``arm_poses(q)`` is the forward kinematics (``protocol.kinematics.fk_all``). Held commands and
     a missing ``q_from`` pass as they are."""
     q_to = cmd.positions_sent
     if q_to is None or cmd.held or q_from is None:

@@ -3,8 +3,15 @@ GMM/GMR skills and serves everything it learned.
 
 Inputs: ``teach/mapped/{arm}`` (every frame, FIFO), ``task/segment`` (start/end/abort),
 ``task/cmd`` (``learn``). Outputs: ``learner/demos/{id}`` and ``learner/models/{skill}``
-(a put when something new is stored, and queryables over the store), ``learner/trajectory``
-(the GMR mean and covariance, in seconds) and ``faults/{name}`` (what was refused, and why).
+(a put when something new is stored, and queryables over the store), ``learner/verdict``
+(each demonstration's verdict when it arrives: accepted, or refused with the reasons),
+``learner/trajectory`` (the GMR mean and covariance, in seconds) and ``faults/{name}`` (what
+was refused, and why).
+
+A demonstration the robot cannot reproduce safely (joints held at their limits, the gripper in
+the table, joints faster than Baxter can move: :mod:`services.learner.feasibility`, thresholds
+in ``[learner.feasibility]``) is refused when it ends: it goes to the store's ``rejected/``
+shelf, never into a fit, and the verdict says why, so the sequencer asks for another one.
 
 Nothing is announced before it is on disk: a demo or a model is written atomically to
 the store first, so a learner restarted on the same ``data_dir`` serves all of it again.
@@ -29,9 +36,10 @@ import zenoh
 
 from protocol import codec
 from protocol.arrays import NDArray
-from protocol.baxter import ARMS, JOINT_SUFFIXES, joint_columns
+from protocol.baxter import ARMS, JOINT_SUFFIXES, arm_joint_names, joint_columns
 from protocol.messages import (
     Demonstration,
+    DemoVerdict,
     Fault,
     Header,
     Lineage,
@@ -43,6 +51,7 @@ from protocol.messages import (
     Trajectory,
 )
 from services.learner import metrics
+from services.learner.feasibility import FeasibilityConfig, Verdict, check_demonstration
 from services.learner.gmm import DEFAULT_STATES, GMMParams, fit_gmm
 from services.learner.gmr import GMR, to_trajectory
 from services.learner.resample import DEFAULT_POINTS, DemoArrays, DemoError, stack, validate
@@ -77,6 +86,8 @@ class LearnerConfig(NodeConfig):
     preroll_s: float = 3.0  # history kept before a start event (the segmenter reports starts late)
     end_wait_s: float = 0.5  # after an end event, wait this long for frames up to its end stamp
     max_demo_s: float = 600.0  # a recording longer than this is dropped (bounds memory)
+    # Section: the teach-time check of each demonstration (services/learner/feasibility.py).
+    feasibility: FeasibilityConfig = field(default_factory=FeasibilityConfig)  # joint limits, table, speed: what a refused demonstration did
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -103,6 +114,8 @@ class LearnerConfig(NodeConfig):
                 raise ValueError(f"{name} must be finite and >= 0")
         if not (math.isfinite(self.max_demo_s) and self.max_demo_s > 0):
             raise ValueError("max_demo_s must be positive")
+        if not isinstance(self.feasibility, FeasibilityConfig):  # validated itself when made
+            raise ValueError(f"feasibility must be a FeasibilityConfig, got {self.feasibility!r}")
 
     def joint_names(self) -> tuple[str, ...]:
         """The modelled joints as full names (``right_s0`` ...), in the configured order."""
@@ -125,6 +138,7 @@ class _Frame(NamedTuple):
     q: np.ndarray  # modelled joints only
     hand: tuple[float, float, float] | None
     source: str
+    arm_q: np.ndarray | None  # all seven joints of the arm (for the feasibility check), if sent
 
 
 @dataclass
@@ -145,12 +159,13 @@ class LearnerNode(Node):
     kind = "learner"
     Config = LearnerConfig
     inputs = ("mapped", "task_segment", "task_cmd")
-    outputs = ("demo", "model", "trajectory")
+    outputs = ("demo", "demo_verdict", "model", "trajectory")
     config: LearnerConfig
 
     async def setup(self) -> None:
         c = self.config
         self.joints = c.joint_names()
+        self.arm_joints = arm_joint_names(c.arm)
         self.store = await asyncio.to_thread(DemoStore, c.data_dir)
         # The store is touched by the loop (saves), fit workers and Zenoh query threads.
         self._store_lock = threading.Lock()
@@ -158,11 +173,13 @@ class LearnerNode(Node):
         self._frames: deque[_Frame] = deque()
         self._recording: _Recording | None = None
         self._columns: dict[tuple[str, ...], np.ndarray | None] = {}
+        self._arm_columns: dict[tuple[str, ...], np.ndarray | None] = {}
         self.last_fit: dict[str, float] = {}  # figures of the latest fit (for logs and tests)
         if self.store.problems:
             self.counters.last_error = (f"store: skipped {len(self.store.problems)} file(s), "
                                         f"first {self.store.problems[0]}")
         self.trajectory_out = self.publisher(self.keys.trajectory)
+        self.verdict_out = self.publisher(self.keys.demo_verdict)
         self.fault_out = self.publisher(self.keys.fault(self.name))
         # FIFO, not latest: a demonstration is every frame, not the newest one.
         self.subscribe(self.keys.mapped(c.arm), self.on_mapped, delivery="fifo")
@@ -191,8 +208,15 @@ class LearnerNode(Node):
             self._clock_reset(stamp)
         hand = msg.hand_position
         ok_hand = hand is not None and len(hand) == 3 and all(map(math.isfinite, hand))
-        self._frames.append(_Frame(stamp, np.array(msg.positions.numpy()[cols], dtype=float),
-                                   tuple(hand) if ok_hand else None, msg.header.source))
+        names = tuple(msg.names)
+        if names not in self._arm_columns:
+            self._arm_columns[names] = joint_columns(names, self.arm_joints)
+        arm_cols = self._arm_columns[names]
+        positions = msg.positions.numpy()
+        self._frames.append(_Frame(stamp, np.array(positions[cols], dtype=float),
+                                   tuple(hand) if ok_hand else None, msg.header.source,
+                                   None if arm_cols is None else np.array(positions[arm_cols],
+                                                                          dtype=float)))
         rec = self._recording
         if rec is not None and stamp - rec.start_ns > self.config.max_demo_s * 1e9:
             self._recording = None
@@ -270,6 +294,11 @@ class LearnerNode(Node):
             demo = self._build_demo(ev, rec, start_ns, end_ns, frames)
         except DemoError as err:
             self._fault("demo_refused", str(err), key)
+            self._verdict(ev.demo_id, Verdict(False, (err.reason,)), "")
+            return
+        verdict = self._check(demo, frames)
+        if not verdict.accepted:
+            await self._refuse(ev.demo_id, demo, verdict, key)
             return
         try:
             demo, n_stored = await asyncio.to_thread(self._save_demo, demo)
@@ -277,6 +306,7 @@ class LearnerNode(Node):
             self._fault("store_failed", f"demo {demo.demo_id!r} not stored: {err}", key)
             return
         self._announce(self.keys.demo(demo.demo_id), demo)
+        self._verdict(ev.demo_id, verdict, f"demos/{demo.demo_id}")
         self.log.info("demo %s stored: %d samples, %.2f s (%d demos of %s)", demo.demo_id,
                       demo.times.shape[0], float(demo.times.numpy()[-1]), n_stored, demo.skill)
         n = self.config.fit_after_n_demos
@@ -313,17 +343,61 @@ class LearnerNode(Node):
                 segmentation=dict(ev.thresholds or rec.thresholds)),
         )
 
-    def _save_demo(self, demo: Demonstration) -> tuple[Demonstration, int]:
-        """Store (worker thread); an id already taken gets a suffix, so nothing is overwritten
-        (a restarted sequencer numbering its demos from 1 again must not erase old ones)."""
+    def _check(self, demo: Demonstration, frames: list[_Frame]) -> Verdict:
+        """The feasibility check on the demo's seven arm joints (its modelled joints only,
+        without the table check, when the frames did not carry all seven)."""
+        times = demo.times.numpy()
+        if all(f.arm_q is not None for f in frames):
+            names: tuple[str, ...] = self.arm_joints
+            q = np.stack([cast(np.ndarray, f.arm_q) for f in frames])
+        else:
+            names, q = self.joints, demo.positions.numpy()
+        try:
+            return check_demonstration(times, names, q, self.config.arm,
+                                       self.config.feasibility)
+        except ValueError as err:  # a demo that cannot be checked is not taken unchecked
+            return Verdict(False, (f"could not be checked: {err}",))
+
+    async def _refuse(self, demo_id: str, demo: Demonstration, verdict: Verdict,
+                      key: str) -> None:
+        """Keep a refused demo on the rejected/ shelf (never learned from) and say why."""
+        why = "; ".join(verdict.reasons)
+        try:
+            demo, _ = await asyncio.to_thread(self._save_demo, demo, True)
+            stored_as = f"rejected/{demo.demo_id}"
+        except (OSError, StoreError) as err:
+            self.log.warning("refused demo %s not kept: %s", demo_id, err)
+            stored_as = ""
+        self.counters.last_error = f"demo_infeasible: demo {demo_id!r}: {why}"
+        self.log.warning("demo %s refused: %s%s", demo_id, why,
+                         f" (kept as {stored_as})" if stored_as else "")
+        self._verdict(demo_id, verdict, stored_as)
+
+    def _verdict(self, demo_id: str, verdict: Verdict, stored_as: str) -> None:
+        self.verdict_out.put(DemoVerdict(
+            header=Header(stamp_ns=self.now_ns(), source=self.name), demo_id=demo_id,
+            skill=self.config.skill, arm=self.config.arm, accepted=verdict.accepted,
+            reasons=list(verdict.reasons), figures=dict(verdict.figures),
+            notes=list(verdict.notes), stored_as=stored_as))
+        if verdict.notes:
+            self.log.info("demo %s: %s", demo_id, "; ".join(verdict.notes))
+
+    def _save_demo(self, demo: Demonstration,
+                   rejected: bool = False) -> tuple[Demonstration, int]:
+        """Store (worker thread) on the demos/ shelf, or on rejected/; an id already taken
+        there gets a suffix, so nothing is overwritten (a restarted sequencer numbering its
+        demos from 1 again must not erase old ones)."""
         with self._store_lock:
-            taken = set(self.store.list_demos())
+            taken = set(self.store.list_rejected() if rejected else self.store.list_demos())
             if demo.demo_id in taken:
                 base, n = demo.demo_id[:120], 2
                 while f"{base}-{n}" in taken:
                     n += 1
                 self.log.warning("demo id %s already stored: saved as %s-%d", demo.demo_id, base, n)
                 demo = msgspec.structs.replace(demo, demo_id=f"{base}-{n}")
+            if rejected:
+                self.store.save_rejected(demo)
+                return demo, len(self.store.list_rejected())
             self.store.save_demo(demo)
             return demo, len(self.store.list_demos(demo.skill))
 

@@ -4,12 +4,14 @@ Layout under ``root``::
 
     demos/<demo_id>.msgpack     one protocol.messages.Demonstration each
     models/<skill>.msgpack      one protocol.messages.SkillModel each
+    rejected/<demo_id>.msgpack  demonstrations refused at teach time (kept for inspection,
+                                never learned from; services/learner/feasibility.py)
 
 Every file is written whole to a temp file in the same directory (``.<name>.<random>.tmp``),
 fsynced, renamed over the target with ``os.replace`` (atomic on POSIX) and the directory
 fsynced, so a reader sees the old file or the new one, never half of one. A crash
-leaves at most a stray temp file, which is never served. Opening the store scans both
-directories and decodes every file; files that do not decode, or whose id does not match
+leaves at most a stray temp file, which is never served. Opening the store scans every
+directory and decodes every file; files that do not decode, or whose id does not match
 their name, are reported as problems (returned and logged) and skipped.
 """
 
@@ -176,13 +178,15 @@ class DemoStore:
         self._demos = _Shelf(self.root / "demos", Demonstration, "demo_id", "demo id")
         self._models = _Shelf(self.root / "models", SkillModel, "skill", "skill name",
                               check=_check_model)
+        self._rejected = _Shelf(self.root / "rejected", Demonstration, "demo_id", "demo id")
         self.problems: list[Problem] = []
         self.rescan()
 
     def rescan(self) -> list[Problem]:
-        """Scan both directories again; return (and log) the files that were skipped."""
+        """Scan every directory again; return (and log) the files that were skipped."""
         self.problems = (self._demos.scan(self.remove_temp)
-                         + self._models.scan(self.remove_temp))
+                         + self._models.scan(self.remove_temp)
+                         + self._rejected.scan(self.remove_temp))
         for p in self.problems:
             log.warning("store: skipped %s", p)
         return list(self.problems)
@@ -212,6 +216,20 @@ class DemoStore:
 
     def delete_demo(self, demo_id: str) -> bool:
         return self._demos.delete(demo_id)
+
+    # ------------------------------------------------------------------ refused demonstrations
+
+    def save_rejected(self, demo: Demonstration) -> Path:
+        """Keep a refused demonstration apart from the learned ones (``rejected/``)."""
+        return self._rejected.save(demo)
+
+    def load_rejected(self, demo_id: str) -> Demonstration:
+        msg = self._rejected.load(demo_id)
+        assert isinstance(msg, Demonstration)
+        return msg
+
+    def list_rejected(self) -> list[str]:
+        return sorted(self._rejected.index)
 
     # ------------------------------------------------------------------ models
 

@@ -5,13 +5,16 @@ mapper, executor in follow mode, perception and the sequencer (teaching, segment
 Each demonstration must give exactly one start and one end, each within 3 frames of the
 teacher's ground truth (start: the hand reaches the block, end: the block is set down on the
 target), and the simulated robot must follow the teacher: its hand's distance from the
-teacher's intended robot-hand path is measured and printed.
+teacher's intended robot-hand path is measured and printed. ``lfd teach --video`` films it.
 """
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -183,7 +186,7 @@ async def test_sequencer_pairs_frames_and_detections_by_stamp(bus) -> None:
         SkeletonFrame,
         TaskCommand,
     )
-    from sim_bridge.teacher import (
+    from sim_bridge.robot_inverse_teacher import (
         HEAD_CAMERA_ORIENTATION,
         HEAD_CAMERA_POSITION,
         TEACHER_TARGET,
@@ -195,7 +198,9 @@ async def test_sequencer_pairs_frames_and_detections_by_stamp(bus) -> None:
 
     teacher = Teacher(config=TeacherConfig(noise=False, seed=2), demos=2)
     frames = teacher.frames()
-    seq = SequencerNode(teach.sequencer_config(teach.TeachOptions(demos=2)), bus)
+    # No learner here: each end counts as stored at once.
+    seq = SequencerNode(dataclasses.replace(teach.sequencer_config(teach.TeachOptions(demos=2)),
+                                            wait_demo_stored=False), bus)
     probe = FeedProbe(bus=bus)
     t0 = 1_000_000_000
 
@@ -263,3 +268,32 @@ async def test_the_operator_gives_up_once_the_teacher_has_finished(bus) -> None:
     # speed-independent: not before the grace period (a slow machine only adds)
     assert code == 1 and time.monotonic() - t0 >= 0.3
     assert lines and "the teacher has finished its demonstrations: 0 of 2 segmented" in lines[-1]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+def test_lfd_teach_films_the_person_and_the_robot(tmp_path, port) -> None:
+    """``lfd teach --video`` writes the simulator's overview camera (the person across the
+    table, the robot following) to an mp4 whose frames change as they move."""
+    cv2 = pytest.importorskip("cv2")
+    film = tmp_path / "film" / "teach.mp4"  # a directory that is not there yet
+    r = subprocess.run([sys.executable, "-m", "lfd.cli", "teach", "--demos", "1", "--fast",
+                        "--video", str(film), "--port", str(port)],
+                       capture_output=True, text=True, timeout=380)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert f"filmed the teaching to {film}" in r.stdout
+    assert film.stat().st_size > 10_000
+    cap = cv2.VideoCapture(str(film))
+    frames = []
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        frames.append(frame)
+    cap.release()
+    # 15 frames per sim second; the lead-in (4 s) and one demonstration last about 12 s.
+    assert len(frames) >= 120, f"{len(frames)} frames"
+    assert frames[0].shape[:2] == (360, 480)
+    first, mid = (f.astype(np.int16) for f in (frames[0], frames[len(frames) // 2]))
+    moved = np.abs(mid - first).max(axis=2) > 30
+    assert moved.mean() > 0.002, "nothing moved between the first and the middle frame"

@@ -16,6 +16,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
+from protocol import kinematics
 from protocol.arrays import NDArray
 from protocol.baxter import LOWER, MAX_SPEED, UPPER
 from protocol.messages import EndpointState, ExecutorGoal, ObjectDetection, Trajectory
@@ -744,7 +745,7 @@ async def test_follow_stops_the_gripper_at_the_table_and_moves_on_when_the_targe
 
     res = await Actions(world, s).run(goal("follow"), mapped)
     assert res.cause == "deadman: teach targets stale"
-    margins = np.array([table_margin(ik.fk_all("right", q), guard) for _, q in world.sent])
+    margins = np.array([table_margin(kinematics.fk_all("right", q), guard) for _, q in world.sent])
     t_sent = np.array([t for t, _ in world.sent])
     assert margins.min() >= -1e-9, f"the gripper went {-1e3 * margins.min():.1f} mm into the keep-out"
     low = (t_sent > 2.0) & (t_sent < 3.0)

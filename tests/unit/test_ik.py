@@ -1,4 +1,4 @@
-"""IK for one Baxter arm: chain and Jacobian against the reference FK, reach and refusal."""
+"""IK for one Baxter arm: reach and refusal (the chain and Jacobian: tests/unit/test_kinematics.py)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from protocol import kinematics
 from protocol.baxter import LOWER, UPPER, forward_kinematics
 from services.executor import ik
 
@@ -25,66 +26,11 @@ def _ori_error(r_a: np.ndarray, r_b: np.ndarray) -> float:
 
 
 @pytest.mark.parametrize("arm", ["right", "left"])
-def test_cached_chain_matches_reference_fk(arm: str) -> None:
-    rng = np.random.default_rng(RNG_SEED)
-    qs = rng.uniform(LOWER, UPPER, size=(20, 7))
-    batch = ik.fk_all(arm, qs)
-    for q, poses in zip(qs, batch, strict=True):
-        ref = forward_kinematics(arm, q, all_frames=True)
-        assert np.abs(ik.fk_all(arm, q) - ref).max() < 1e-12
-        assert np.abs(poses - ref).max() < 1e-12
-
-
-def test_all_zero_hand_position_matches_design() -> None:
-    # DESIGN.md §7: with all joints zero the right hand is at about (0.80, -0.99, 0.32).
-    p = ik.fk_hand("right", np.zeros(7))[:3, 3]
-    assert np.allclose(p, [0.80, -0.99, 0.32], atol=0.01)
-
-
-@pytest.mark.parametrize("arm", ["right", "left"])
-def test_jacobian_matches_finite_differences(arm: str) -> None:
-    rng = np.random.default_rng(RNG_SEED + 1)
-    eps = 1e-6
-    for _ in range(5):
-        q = rng.uniform(LOWER, UPPER)
-        jac = ik.jacobian(ik.fk_all(arm, q))
-        t0 = _ref_hand(arm, q)
-        for i in range(7):
-            dq = np.zeros(7)
-            dq[i] = eps
-            t1 = _ref_hand(arm, q + dq)
-            v = (t1[:3, 3] - t0[:3, 3]) / eps
-            w = Rotation.from_matrix(t1[:3, :3] @ t0[:3, :3].T).as_rotvec() / eps
-            assert np.allclose(jac[:3, i], v, atol=1e-5)
-            assert np.allclose(jac[3:, i], w, atol=1e-5)
-
-
-@pytest.mark.parametrize("yaw", [-math.pi, -1.0, 0.0, 0.5, math.pi / 2, 3.0])
-def test_down_rotation_points_down_at_yaw(yaw: float) -> None:
-    r = ik.down_rotation(yaw)
-    assert np.allclose(r @ r.T, np.eye(3)) and np.isclose(np.linalg.det(r), 1.0)
-    assert np.allclose(r[:, 2], [0, 0, -1])
-    assert np.isclose(ik.wrap_angle(ik.hand_yaw(r) - yaw), 0.0, atol=1e-12)
-    assert ik.down_angle(r) < 1e-9
-
-
-def test_rotation_log_round_trip_including_near_pi() -> None:
-    rng = np.random.default_rng(RNG_SEED + 2)
-    vecs = [rng.normal(size=3) for _ in range(20)]
-    axis = np.array([1.0, 2.0, -0.5]) / np.linalg.norm([1.0, 2.0, -0.5])
-    vecs += [axis * (math.pi - 1e-6), axis * math.pi, np.zeros(3), axis * 1e-9]
-    for v in vecs:
-        m = Rotation.from_rotvec(v).as_matrix()
-        back = Rotation.from_rotvec(ik.rotation_log(m)).as_matrix()
-        assert np.abs(back - m).max() < 1e-8
-
-
-@pytest.mark.parametrize("arm", ["right", "left"])
 def test_neutral_down_postures_point_down_inside_limits(arm: str) -> None:
     q = ik.neutral_down(arm)
     assert np.all(q > LOWER + 0.1) and np.all(q < UPPER - 0.1)
     hand = _ref_hand(arm, q)
-    assert math.degrees(ik.down_angle(hand[:3, :3])) < 0.05
+    assert math.degrees(kinematics.down_angle(hand[:3, :3])) < 0.05
     sign = -1.0 if arm == "right" else 1.0
     assert np.allclose(hand[:3, 3], [0.65, sign * 0.45, 0.10], atol=1e-3)
 
@@ -96,7 +42,7 @@ def _near_down_poses(n: int, max_deg: float, seed: int) -> list[np.ndarray]:
     while len(out) < n:
         q = rng.uniform(LOWER, UPPER)
         t = _ref_hand("right", q)
-        if math.degrees(ik.down_angle(t[:3, :3])) < max_deg:
+        if math.degrees(kinematics.down_angle(t[:3, :3])) < max_deg:
             out.append(t)
     return out
 
@@ -141,8 +87,8 @@ def _workspace_down_targets(n: int, seed: int) -> list[tuple[np.ndarray, float, 
         if not w.ok:
             continue
         t = _ref_hand("right", w.q)
-        assert math.degrees(ik.down_angle(t[:3, :3])) < 0.2
-        out.append((t[:3, 3], ik.hand_yaw(t[:3, :3]), w.q))
+        assert math.degrees(kinematics.down_angle(t[:3, :3])) < 0.2
+        out.append((t[:3, 3], kinematics.hand_yaw(t[:3, :3]), w.q))
     return out
 
 
@@ -150,7 +96,7 @@ def test_solve_down_reaches_every_workspace_target_within_2mm_1deg() -> None:
     iterations = []
     for p, yaw, _ in _workspace_down_targets(40, RNG_SEED + 4):
         r = ik.solve_down("right", p, yaw)
-        _check_solution("right", r, p, ik.down_rotation(yaw))
+        _check_solution("right", r, p, kinematics.down_rotation(yaw))
         iterations.append(r.iterations)
     # Speed proxy that does not depend on the machine: typical solves take few iterations.
     assert np.median(iterations) <= 20
@@ -173,7 +119,7 @@ def test_position_only_reaches_random_configurations() -> None:
 def test_left_arm_mirror_target() -> None:
     p = np.array([0.7, 0.3, -0.05])
     r = ik.solve_down("left", p, 0.3)
-    _check_solution("left", r, p, ik.down_rotation(0.3))
+    _check_solution("left", r, p, kinematics.down_rotation(0.3))
 
 
 @pytest.mark.parametrize("target", [
@@ -226,8 +172,8 @@ def test_wrist_down_points_down_at_requested_yaw() -> None:
         assert r.ok, r.reason
         assert np.array_equal(r.q[:4], q[:4])  # the arm joints are not touched
         hand = _ref_hand("right", r.q)
-        assert math.degrees(ik.down_angle(hand[:3, :3])) < 1.0
-        assert abs(math.degrees(ik.wrap_angle(ik.hand_yaw(hand[:3, :3]) - yaw))) < 1.0
+        assert math.degrees(kinematics.down_angle(hand[:3, :3])) < 1.0
+        assert abs(math.degrees(ik.wrap_angle(kinematics.hand_yaw(hand[:3, :3]) - yaw))) < 1.0
 
 
 def test_wrist_down_refuses_when_the_forearm_points_up() -> None:

@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from protocol import kinematics
 from protocol.baxter import LOWER, MAX_SPEED, UPPER, forward_kinematics
 from services.executor import ik, press
 from services.executor import motions as m
@@ -78,7 +79,7 @@ def test_cartesian_line_descends_straight_with_gripper_down() -> None:
         assert np.linalg.norm(hand[:3, 3] - p) < 1e-3
         off = hand[:3, 3] - P0
         assert np.linalg.norm(off - (off @ direction) * direction) < 1e-3  # on the line
-        assert math.degrees(ik.down_angle(hand[:3, :3])) < 0.5
+        assert math.degrees(kinematics.down_angle(hand[:3, :3])) < 0.5
         assert np.all(q >= LOWER) and np.all(q <= UPPER)
     vel = np.abs(np.diff(plan.q, axis=0)) / np.diff(plan.times)[:, None]
     assert np.all(vel <= MAX_SPEED)
@@ -187,8 +188,8 @@ def test_transport_keeps_the_gripper_down_and_meets_both_ends() -> None:
     yaws = []
     for q in plan.q:
         hand = forward_kinematics("right", q)
-        assert math.degrees(ik.down_angle(hand[:3, :3])) < 1.0
-        yaws.append(ik.hand_yaw(hand[:3, :3]))
+        assert math.degrees(kinematics.down_angle(hand[:3, :3])) < 1.0
+        yaws.append(kinematics.hand_yaw(hand[:3, :3]))
     assert abs(ik.wrap_angle(yaws[-1] - (YAW0 - 0.5))) < math.radians(1.0)
     vel = np.abs(np.diff(plan.q, axis=0)) / np.diff(plan.times)[:, None]
     assert np.all(vel <= MAX_SPEED + 1e-9)

@@ -118,6 +118,11 @@ STRATEGIES: dict[type, st.SearchStrategy] = {
                               end_stamp_ns=st.integers(0, 2**62),
                               thresholds=st.dictionaries(names, finite, max_size=3)),
     m.Demonstration: demonstration(),
+    m.DemoVerdict: st.builds(m.DemoVerdict, header=headers, demo_id=names, skill=names,
+                             arm=st.just("left"), accepted=st.booleans(),
+                             reasons=st.lists(st.text(), max_size=3),
+                             figures=st.dictionaries(names, finite, max_size=3),
+                             notes=st.lists(st.text(), max_size=2), stored_as=names),
     m.SkillModel: skill_model(),
     m.Trajectory: trajectory(),
     m.TaskCommand: st.builds(m.TaskCommand, header=headers, command=st.sampled_from(

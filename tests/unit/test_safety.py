@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
+from protocol import kinematics
 from protocol.baxter import LOWER, MAX_SPEED, UPPER
 from services.executor import ik
 from services.executor.safety import (
@@ -369,7 +370,7 @@ GUARD = TableGuard(x_range=(0.35, 1.45), y_range=(-0.6, 0.6), z=-0.18, clearance
 
 
 def _hand(q: np.ndarray) -> np.ndarray:
-    return ik.fk_all("right", q)
+    return kinematics.fk_all("right", q)
 
 
 def _down(x: float, y: float, z: float, seed: np.ndarray | None = None) -> np.ndarray:

@@ -66,10 +66,11 @@ def test_make_config_refuses_an_unknown_option() -> None:
         teach.make_config(teach.TEACH_SESSION, "sequencer", grasp_distance_m=0.1)
 
 
-def test_teach_sequencer_runs_the_segmenter_defaults_without_a_learner() -> None:
+def test_teach_sequencer_runs_the_segmenter_defaults_and_waits_for_the_learner() -> None:
     c = teach.sequencer_config(teach.TeachOptions(demos=2, arm="left"))
     assert c.segmenter == SegmenterConfig()
-    assert c.machine.demos_to_learn == 2 and c.wait_demo_stored is False
+    # The learner judges each demonstration: only the ones it stored count.
+    assert c.machine.demos_to_learn == 2 and c.wait_demo_stored is True
     assert c.arm == "left" and c.hand_joint == "HandLeft"
 
 
@@ -96,6 +97,8 @@ def test_teach_configs_take_the_session_and_the_options() -> None:
     assert c["sim_bridge"].wrist_rate_hz == 0.0 and c["sim_bridge"].seed == 5
     assert c["mapper"].arms == ["left"] and c["executor"].arm == "left"
     assert c["teacher"].demos == 4 and c["teacher"].pause_s == 1.0
+    assert c["learner"].arm == "left"
+    assert teach.node_configs(teach.TeachOptions(data_dir="/x"))["learner"].data_dir == "/x"
 
 
 def test_follow_configs_take_the_session_and_the_options() -> None:
@@ -125,4 +128,4 @@ def test_describe_prints_each_section_as_an_indented_block() -> None:
     assert at["[segmenter]"] < at["grasp_distance_m"] and at["wait_demo_stored"] < at["[machine]"]
     assert "    [machine.timeouts_s]" in lines and '  required_nodes      = ["executor", ' \
         '"perception", "sim_bridge"]' in lines
-    assert "  wait_demo_stored    = false" in lines
+    assert "  wait_demo_stored    = true" in lines

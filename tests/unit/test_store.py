@@ -61,6 +61,18 @@ def test_round_trip_and_listing(tmp_path) -> None:
         again.load_demo("d-1")
 
 
+def test_refused_demos_are_kept_apart_and_never_listed_for_learning(tmp_path) -> None:
+    store = DemoStore(tmp_path)
+    store.save_demo(_demo("good"))
+    store.save_rejected(_demo("bad"))
+    assert store.list_demos() == ["good"] and store.list_rejected() == ["bad"]
+    again = DemoStore(tmp_path)  # found again by scanning, still apart
+    assert again.list_demos() == ["good"] and again.list_rejected() == ["bad"]
+    assert again.load_rejected("bad").demo_id == "bad"
+    with pytest.raises(StoreError, match="no demo id 'bad'"):
+        again.load_demo("bad")
+
+
 @pytest.mark.parametrize("bad", ["../x", "a/b", ".hidden", "", "a..b", "x" * 129, "a b", "/etc/passwd",
                                  "..", "é"])
 def test_ids_are_validated(tmp_path, bad) -> None:
@@ -71,7 +83,7 @@ def test_ids_are_validated(tmp_path, bad) -> None:
         validate_id(bad)
     with pytest.raises(StoreError):
         store.save_demo(_demo(bad))
-    assert not any(p.name != "demos" and p.name != "models" for p in tmp_path.iterdir())
+    assert not any(p.name not in ("demos", "models", "rejected") for p in tmp_path.iterdir())
     assert list((tmp_path / "demos").iterdir()) == []
 
 
