@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     import numpy as np
 
-    from lfd.grasp_scan import PickResult
+    from lfd.grasp_actions import PickResult
     from services.perception.grasps import GraspLibrary
     from services.perception.recogniser import Recogniser
     from sim_bridge.sim import Simulator
@@ -153,13 +153,14 @@ def _teach_all(seed: int, recogniser: Recogniser, library: GraspLibrary, taught:
                out: Path, video: str = "") -> None:
     """Scan the bench of layout ``seed`` and teach every brick found its grasps (appended to
     ``library``, and described in ``taught``)."""
+    from lfd import grasp_actions as ga
     from lfd import grasp_scan as gs
 
     cfg = gs.ScanConfig()
     with gs.new_sim(seed) as bare, _filmed(bare, video) as sim:
         _progress(f"line scan of the bench (seed {seed})")
         scan = gs.line_scan(sim, cfg, recogniser, progress=_progress)
-        _write_png(out / "teach_scan.png", gs.annotate(scan.frames, scan.objects))
+        _write_png(out / "teach_scan.png", ga.annotate(scan.frames, scan.objects))
         names = gs.match_truth(sim, [o.pose for o in scan.objects])
         for i, obj in enumerate(scan.objects):
             body = names.get(i)
@@ -168,9 +169,9 @@ def _teach_all(seed: int, recogniser: Recogniser, library: GraspLibrary, taught:
             if obj.label != body:
                 # The operator names the bricks (thesis: "labelled by the human").
                 _progress(f"recognised {obj.label} is {body}: the operator corrects the label")
-            _progress(f"teaching {body} ({len(gs.TEACHER_GRASPS[body])} grasps)")
-            for t in gs.teach_class(sim, cfg, library, body, body, obj.pose,
-                                    gs.TEACHER_GRASPS[body], recogniser, progress=_progress):
+            _progress(f"teaching {body} ({len(ga.TEACHER_GRASPS[body])} grasps)")
+            for t in ga.teach_class(sim, cfg, library, body, body, obj.pose,
+                                    ga.TEACHER_GRASPS[body], recogniser, progress=_progress):
                 if t.opening < cfg.min_opening:
                     _progress(f"  warning: the fingers closed on nothing for {body} grasp {t.grasp_id}")
                 taught.append({"label": t.label, "grasp_id": t.grasp_id,
@@ -240,6 +241,7 @@ def pick_table(rows: Sequence[dict], classes: Sequence[str]) -> str:
 
 
 def cmd_pick(args: argparse.Namespace) -> int:
+    from lfd import grasp_actions as ga
     from lfd import grasp_scan as gs
     from sim_bridge.sensors import SensorNoise
 
@@ -275,7 +277,7 @@ def cmd_pick(args: argparse.Namespace) -> int:
                     row["cause"] = f"no grasps for class {obj.label!r}"
                 else:
                     try:
-                        res = gs.pick(sim, cfg, library, obj, recogniser, body)
+                        res = ga.pick(sim, cfg, library, obj, recogniser, body)
                     except gs.MotionError as err:
                         row["cause"] = f"motion refused: {err}"
                     else:
@@ -286,7 +288,7 @@ def cmd_pick(args: argparse.Namespace) -> int:
             rows += trial_rows
             library.save(model / GRASPS_NAME)  # outcomes so far: the ranking the next run uses
             if trial == 0 or not all(r["success"] for r in trial_rows):
-                _write_png(out / f"pick_scan_{seed}.png", gs.annotate(scan.frames, scan.objects))
+                _write_png(out / f"pick_scan_{seed}.png", ga.annotate(scan.frames, scan.objects))
             marks = " ".join(f"{r['body']}:{'1st' if r['first_try'] else 'retry' if r['success'] else 'FAIL'}"
                              for r in trial_rows)
             _progress(f"trial {trial + 1}/{args.trials} (seed {seed}): {marks}")

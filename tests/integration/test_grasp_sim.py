@@ -14,6 +14,7 @@ import math
 import numpy as np
 import pytest
 
+from lfd import grasp_actions as ga
 from lfd import grasp_scan as gs
 from services.perception import recogniser as rec
 from services.perception.grasps import GraspLibrary
@@ -62,18 +63,18 @@ def test_a_kinesthetically_taught_edge_grasp_lifts_the_red_blue_brick(recogniser
     with gs.new_sim(4001) as sim:
         obj = scan_and_find(sim, recogniser, body)
         lib = GraspLibrary()
-        taught = gs.teach_class(sim, CFG, lib, body, body, obj.pose,
-                                gs.TEACHER_GRASPS[body][:1], recogniser)
+        taught = ga.teach_class(sim, CFG, lib, body, body, obj.pose,
+                                ga.TEACHER_GRASPS[body][:1], recogniser)
         # What was stored is what the robot did, near what the teacher meant (or its mirror
         # image through the centre, had perception folded the brick's angle the other way).
         t, i = np.array(taught[0].taught[:2]), np.array(taught[0].intended[:2])
         assert min(np.abs(t - i).max(), np.abs(t + i).max()) < 0.003
         assert taught[0].opening > 0.02  # closed on the brick's 63.5 mm side
         start_z = sim.object_poses()[body].position[2]
-        again = gs.relocate(sim, CFG, obj.pose, recogniser, gs.bench_height(sim))
+        again = ga.relocate(sim, CFG, obj.pose, recogniser, gs.bench_height(sim))
         assert again is not None
         obj.pose = again.pose
-        result = gs.pick(sim, CFG, lib, obj, recogniser, body, put_back=False)
+        result = ga.pick(sim, CFG, lib, obj, recogniser, body, put_back=False)
         assert result.success and result.first_try
         held = sim.object_poses()[body].position
         hand = sim.hand_pose(CFG.arm).position
@@ -91,12 +92,12 @@ def test_a_failing_first_grasp_is_followed_by_the_next_best(recogniser) -> None:
         # Ranked first (taught first), but 60 mm along a 63.5 mm plate: the fingers close
         # beyond its end, on nothing.
         lib.add(body, 0.06, 0.0, 0.0, note="misses the plate")
-        gs.teach_class(sim, CFG, lib, body, body, obj.pose, gs.TEACHER_GRASPS[body][:1], recogniser)
-        again = gs.relocate(sim, CFG, obj.pose, recogniser, gs.bench_height(sim))
+        ga.teach_class(sim, CFG, lib, body, body, obj.pose, ga.TEACHER_GRASPS[body][:1], recogniser)
+        again = ga.relocate(sim, CFG, obj.pose, recogniser, gs.bench_height(sim))
         assert again is not None
         obj.pose = again.pose
         assert [g.id for g in lib.ranked(body)] == [0, 1]
-        result = gs.pick(sim, CFG, lib, obj, recogniser, body, put_back=False)
+        result = ga.pick(sim, CFG, lib, obj, recogniser, body, put_back=False)
         a = result.attempts
         assert [x.grasp_id for x in a] == [0, 1]
         assert not a[0].success and "nothing" in a[0].reason
