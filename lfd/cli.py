@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "lfd.learner_commands",
     "lfd.sim_commands",
     "lfd.teach",
+    "lfd.teach_study",
     "lfd.demo",
     "lfd.eval",
     "services.runtime.wiring",
