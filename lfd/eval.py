@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 from lfd.demo import Demo, DemoOptions, Watcher, run_port
+from lfd.teach import TEACHER_CHOICES
 from services.runtime import open_session
 from services.runtime.supervisor import exit_on_sigterm, stop_all
 
@@ -99,8 +100,10 @@ class Eval(Demo):
 
     def write_results(self) -> None:
         path = self.opt.out / "results.json"
+        taught_by = f"model {self.model_dir}" if self.model_dir else self.opt.teacher
         path.write_text(json.dumps({"trials": self.results, "success_rate": self.success_rate(),
-                                    "n_trials": len(self.results)}, indent=1))
+                                    "n_trials": len(self.results), "taught_by": taught_by},
+                                   indent=1))
 
     @staticmethod
     def print_row(r: dict) -> None:
@@ -151,7 +154,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         print("lfd eval: --trials must be at least 1", file=sys.stderr)
         return 2
     opt = DemoOptions(out=Path(args.out), demos=args.demos, seed=args.seed, fast=not args.real_time,
-                      port=run_port(args.port), timeout_s=args.timeout, video=args.video)
+                      port=run_port(args.port), timeout_s=args.timeout, video=args.video,
+                      teacher=args.teacher.replace("-", "_"))
     return Eval(opt, args.trials, Path(args.model) if args.model else None).run()
 
 
@@ -167,4 +171,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--timeout", type=float, default=300.0, help="give up a trial after S seconds")
     p.add_argument("--real-time", action="store_true", help="simulate at real time (default: fast)")
     p.add_argument("--video", action="store_true", help="write trial-SEED.mp4 for each trial")
+    p.add_argument("--teacher", choices=TEACHER_CHOICES, default="robot-inverse",
+                   help="who teaches when there is no --model: human or robot-inverse (a test "
+                        "tool); default robot-inverse")
     p.set_defaults(func=cmd_eval)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 from tests.helpers import REPO
 
 
@@ -93,10 +95,28 @@ def test_eval_results_and_table_report_the_transport_path_per_trial(tmp_path, ca
     for seed in paths:
         ev.results.append(ev.trial(watcher, seed))
     ev.write_results()
-    trials = json.loads((tmp_path / "results.json").read_text())["trials"]
+    results = json.loads((tmp_path / "results.json").read_text())
+    trials = results["trials"]
     assert [(t["transport_path"], t["transport_reason"]) for t in trials] == list(paths.values())
+    assert results["taught_by"] == "robot_inverse"  # who taught the skill the trials ran
     ev.print_table()
     out = capsys.readouterr().out
     assert "transport" in out.splitlines()[1]  # the table's header
     assert "transport not on the learned trajectory in 1/2: seed 8: min_jerk (no learned " \
            "trajectory received)" in out
+
+
+def test_eval_passes_the_teacher_on_and_a_reused_model_says_so(tmp_path) -> None:
+    import json
+
+    from lfd.cli import build_parser
+    from lfd.demo import DemoOptions
+    from lfd.eval import Eval
+
+    args = build_parser().parse_args(["eval", "--teacher", "human", "--trials", "1"])
+    assert args.teacher == "human"
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["eval", "--teacher", "robot"])
+    ev = Eval(DemoOptions(out=tmp_path, teacher="human"), trials=1, model_dir=tmp_path / "m")
+    ev.write_results()
+    assert json.loads((tmp_path / "results.json").read_text())["taught_by"] == f"model {tmp_path / 'm'}"
