@@ -12,6 +12,11 @@ $(VENV)/.installed: pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[dev]'
 	touch $@
 
+# The benchmarks' peers (the `bench` extra) on top of the dev install.
+$(VENV)/.bench: $(VENV)/.installed
+	$(BIN)/python -m pip install -q -e '.[dev,bench]'
+	touch $@
+
 demo: $(VENV)/.installed
 	$(BIN)/lfd demo --fast
 
@@ -24,7 +29,7 @@ lint: $(VENV)/.installed
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
 
-bench: $(VENV)/.installed
+bench: $(VENV)/.bench
 	$(BIN)/python bench/bus_latency.py
 	-$(BIN)/python bench/gmr.py
 	-$(BIN)/python bench/smoother_cost.py
@@ -32,6 +37,7 @@ bench: $(VENV)/.installed
 	-$(BIN)/python bench/ik_speed.py
 	-$(BIN)/python bench/teach_latency.py
 	-$(BIN)/python bench/hop_breakdown.py
+	$(BIN)/python bench/tpgmr.py
 
 # The long soak (tests/reliability/test_soak.py): 20 min of teach/learn cycles under `lfd up`;
 # memory growth per node and command delivery. `make soak LFD_SOAK_S=300` for a shorter one.
