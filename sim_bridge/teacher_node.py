@@ -15,6 +15,11 @@ else by the wall clock; a sim clock that only shows up later (a simulator slow t
 if no demonstration has begun yet, since perception stamps its detections by it and the
 sequencer pairs them with the frames by stamp. After ``demos`` demonstrations it stands at
 rest (still publishing, so a robot following it holds still) until stopped.
+
+It also listens to the learner's verdicts (``learner/verdict``): after a refusal a teacher
+that can (``demonstrate_again``: the human one) gives one more demonstration, at most
+``max_extra_demos`` per session, the person reading the refusal's reasons and adapting to them
+(not with ``feedback`` off: then they demonstrate again with the same habits).
 """
 
 from __future__ import annotations
@@ -32,7 +37,14 @@ import numpy as np
 from protocol.arrays import NDArray
 from protocol.baxter import ARMS
 from protocol.kinect import PUPPET_JOINTS
-from protocol.messages import Clock, EndpointState, Header, PuppetState, SkeletonFrame
+from protocol.messages import (
+    Clock,
+    DemoVerdict,
+    EndpointState,
+    Header,
+    PuppetState,
+    SkeletonFrame,
+)
 from services.runtime import Node, NodeConfig
 from sim_bridge.teach_scene import HEAD_CAMERA_ORIENTATION, HEAD_CAMERA_POSITION, Task
 
@@ -99,6 +111,7 @@ class TeacherNodeConfig(NodeConfig):
     clock_wait_s: float = 10.0  # wait this long for a sim clock before pacing by the wall clock (a simulator takes seconds to load, more on a busy machine)
     body_id: int = 1  # Kinect body id in the frames
     plan_slice_ms: float = 5.0  # planning the next demonstration runs between frames in slices of about this (ms)
+    max_extra_demos: int = 3  # demonstrations given again after the learner refused one (learner/verdict), at most, per session
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -114,8 +127,10 @@ class TeacherNodeConfig(NodeConfig):
                              f"only, not of model {self.model!r}")
         if self.arm not in ARMS:
             raise ValueError(f"arm must be one of {ARMS}, got {self.arm!r}")
-        if self.demos < 0 or self.pause_s < 0 or self.lead_in_s < 0 or self.clock_wait_s < 0:
-            raise ValueError("demos, pause_s, lead_in_s and clock_wait_s must be >= 0")
+        if (self.demos < 0 or self.pause_s < 0 or self.lead_in_s < 0 or self.clock_wait_s < 0
+                or self.max_extra_demos < 0):
+            raise ValueError("demos, pause_s, lead_in_s, clock_wait_s and max_extra_demos must "
+                             "be >= 0")
         if not self.plan_slice_ms > 0:
             raise ValueError(f"plan_slice_ms must be > 0, got {self.plan_slice_ms!r}")
         for name, n in (("block_a", 3), ("block_b", 3), ("camera_position", 3),
@@ -189,7 +204,7 @@ class TeacherNode(Node):
 
     kind = "teacher"
     Config = TeacherNodeConfig
-    inputs = ("endpoint", "clock")
+    inputs = ("endpoint", "clock", "demo_verdict")
     outputs = ("skeleton_raw", "puppet")
     config: TeacherNodeConfig
 
@@ -205,6 +220,9 @@ class TeacherNode(Node):
         self._clock_event = asyncio.Event()
         self._reported = 0
         self._warned_late_clock = False
+        self.extra_demos = 0  # given again after a refusal
+        self._adaptations_seen = 0
+        self.verdicts: list[DemoVerdict] = []
 
     async def setup(self) -> None:
         self._clock_event = asyncio.Event()
@@ -212,6 +230,7 @@ class TeacherNode(Node):
         self.puppet_out = self.publisher(self.keys.puppet)
         self.subscribe(self.keys.clock, self.on_clock)
         self.subscribe(self.keys.endpoint(self.config.arm), self.on_endpoint)
+        self.subscribe(self.keys.demo_verdict, self.on_verdict)
 
     # ------------------------------------------------------------------ inputs
     def on_clock(self, key: str, msg: Clock) -> None:
@@ -222,6 +241,33 @@ class TeacherNode(Node):
         if self.t0_ns is None or msg.arm != self.config.arm:
             return
         self.teacher.feedback(self.teacher_time(msg.header.stamp_ns), np.asarray(msg.position))
+
+    def on_verdict(self, key: str, msg: DemoVerdict) -> None:
+        """The learner's verdict on a demonstration: after a refusal the person demonstrates
+        once more (at most ``max_extra_demos`` times), reading the reasons as a person at the
+        screen would (the human teacher adapts to them unless feedback is off)."""
+        if msg.arm != self.config.arm:
+            return
+        self.verdicts.append(msg)
+        if msg.accepted:
+            return
+        again = getattr(self.teacher, "demonstrate_again", None)
+        if again is None:
+            self.log.warning("demo %s refused, but the %s teacher cannot demonstrate again",
+                             msg.demo_id, self.config.model)
+            return
+        if self.extra_demos >= self.config.max_extra_demos:
+            self.log.warning("demo %s refused: no further demonstration (max_extra_demos %d "
+                             "given)", msg.demo_id, self.config.max_extra_demos)
+            return
+        self.extra_demos += 1
+        # Teacher time now: that of the next frame (the same on the sim and the wall clock).
+        changes = again(self.teacher.next_time, list(msg.reasons))
+        self.log.info("demo %s refused: demonstrating again (%d of at most %d more)%s",
+                      msg.demo_id, self.extra_demos, self.config.max_extra_demos,
+                      "".join(f"; adapting to {a.cause}: {a.change}" for a in changes)
+                      if changes else "; not adapting (feedback off)"
+                      if not self.config.feedback else "; nothing to adapt")
 
     def teacher_time(self, stamp_ns: int) -> float:
         """Teacher seconds of a stamp on the run's clock."""
@@ -320,7 +366,14 @@ class TeacherNode(Node):
         self.frames_published += 1
 
     def _report(self) -> None:
-        """Log each demonstration's ground truth once it is over."""
+        """Log each demonstration's ground truth once it is over, and each adaptation the
+        person made while watching the robot (those after a refusal are logged with it)."""
+        adaptations = getattr(self.teacher, "adaptations", [])
+        while self._adaptations_seen < len(adaptations):
+            a = adaptations[self._adaptations_seen]
+            if not a.cause.startswith("refused:"):
+                self.log.info("adapting at %.2f s to %s: %s", a.t, a.cause, a.change)
+            self._adaptations_seen += 1
         truth = self.teacher.truth
         while self._reported < len(truth) and self.teacher.next_time > truth[self._reported].t_end:
             tr = truth[self._reported]

@@ -9,6 +9,7 @@ with its cause. Judged coarsely: the person has no model of the robot's kinemati
 from __future__ import annotations
 
 import math
+import re
 from collections import deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -27,6 +28,23 @@ TABLE_MARGIN = 0.02  # m above the table the gripper must stay
 LAG_LIMIT = 0.15  # m between where the robot is and where the person expects it
 LAG_FRAMES = 15  # seen this many times in a demonstration before the person reacts
 END_LIMIT = 0.05  # m from where the robot's hand has to end
+
+# What the person reads in a refusal (services/learner/feasibility.py's reasons), and what
+# they change for it. Measured on the mapped joints (docs/human_teacher.md, "Adapting"):
+# standing further back makes the arm reach out over the table (more shoulder flexion, the
+# upper arm further from the body's axis: Baxter's S1 leaves its limit, the gripper rises),
+# and so does lifting the elbow out (swivel); bowing *less* lowers the robot's gripper, so
+# the person does not do that.
+STEP_BACK = 0.06  # m, a step away from the table
+SWIVEL_UP = math.radians(10)  # the elbow lifted out
+SLOW_DOWN = 0.8  # speed factor for "too fast"
+MAX_STEP = 0.25  # m the person moves from where they first stood, at most
+VERDICT_CAUSES: tuple[tuple[str, re.Pattern[str]], ...] = (
+    ("table", re.compile(r"gripper .* (into|over) the table")),
+    ("s1_limit", re.compile(r"_s1 at its limit")),
+    ("limit", re.compile(r"_(s0|e0|e1|w0|w1|w2) at its limit")),
+    ("fast", re.compile(r" moves at .* over the .* limit")),
+)
 
 
 @dataclass(frozen=True)
@@ -132,7 +150,7 @@ class Watcher:
         scene = self.teacher.config.scene
         if pos[2] < scene.table_z + TABLE_MARGIN:
             self._adapt(demo, "table", f"gripper at z {pos[2]:+.2f} m, below the table + "
-                        f"{TABLE_MARGIN} m", swivel=math.radians(10), bow=-math.radians(4))
+                        f"{TABLE_MARGIN} m", swivel=SWIVEL_UP)
         err = self._expected_error(t_robot, pos) if demo in self._demo_origin else math.nan
         if err > LAG_LIMIT:
             self._lagging[demo] = self._lagging.get(demo, 0) + 1
@@ -149,8 +167,31 @@ class Watcher:
                     self._adapt(demo, "end", f"gripper ends {np.linalg.norm(off):.2f} m off",
                                 stance=step)
 
+    def read_verdict(self, t: float, demo: int, reasons: list[str]) -> list[Adaptation]:
+        """The learner refused ``demo`` for ``reasons`` (what the screen says): change the
+        habits for each cause the person understands, once per cause; a reason they cannot
+        read is logged with no change. Returns the adaptations made (none when off)."""
+        if not self.enabled:
+            return []
+        self._now = t
+        before = len(self.adaptations)
+        forward = np.array([math.cos(self.teacher.config.scene.facing_yaw),
+                            math.sin(self.teacher.config.scene.facing_yaw)])
+        for reason in reasons:
+            cause = next((c for c, pattern in VERDICT_CAUSES if pattern.search(reason)), None)
+            key = f"refused:{cause}"
+            if cause in ("table", "s1_limit"):
+                # The robot's arm hangs too low (its gripper in the table, its shoulder
+                # pressed down): reach out from further back, the elbow higher.
+                self._adapt(demo, key, reason, swivel=SWIVEL_UP, stance=-STEP_BACK * forward)
+            elif cause == "fast":
+                self._adapt(demo, key, reason, speed=SLOW_DOWN)
+            else:
+                self._adapt(demo, key, reason, note="the person sees nothing to change for it")
+        return self.adaptations[before:]
+
     def _adapt(self, demo: int, cause: str, why: str, swivel: float = 0.0, bow: float = 0.0,
-               speed: float = 1.0, stance: np.ndarray | None = None) -> None:
+               speed: float = 1.0, stance: np.ndarray | None = None, note: str = "") -> None:
         """Change habits once per cause and demonstration, within human bounds."""
         if (demo, cause) in self._adapted:
             return
@@ -170,7 +211,11 @@ class Watcher:
             changes.append(f"speed x{self.speed_gain:.2f}->x{new:.2f}")
             self.speed_gain = new
         if stance is not None:
-            self.stance_shift = np.clip(self.stance_shift + stance, -0.15, 0.15)
-            changes.append(f"stance shifted by ({stance[0]:+.2f}, {stance[1]:+.2f}) m")
+            new_shift = np.clip(self.stance_shift + stance, -MAX_STEP, MAX_STEP)
+            step = new_shift - self.stance_shift
+            self.stance_shift = new_shift
+            changes.append(f"stance shifted by ({step[0]:+.2f}, {step[1]:+.2f}) m")
+        if note:
+            changes.append(note)
         self.person = p
         self.adaptations.append(Adaptation(self._now, f"{cause}: {why}", "; ".join(changes)))

@@ -194,11 +194,18 @@ def solve_arm(shoulder: np.ndarray, frame: ArmFrame, lengths: ArmLengths, hand: 
         q = angles_of(frame, _unit(elbow - shoulder), _unit(wrist - elbow), hand_dir)
         return q, elbow
 
+    def arm_violations(q: ArmAngles) -> list[str]:
+        # The elbow moves for the shoulder and the elbow only: a wrist at its limit just stops
+        # there (the hand points a little otherwise). Moving the elbow for the wrist makes the
+        # nearest allowed swivel flip from one side to the other within a frame, which no
+        # arm does.
+        return [k for k in q.violations(limits) if not k.startswith("wrist")]
+
     best = None
     for k in range(0, 37):  # the habit first, then +-5 deg steps out to +-90 deg
         phi = swivel + math.radians(5 * ((k + 1) // 2)) * (1 if k % 2 else -1)
         q, _ = pose(phi)
-        if not q.violations(limits):
+        if not arm_violations(q):
             best = (phi, q)
             break
     if best is None:
@@ -209,5 +216,9 @@ def solve_arm(shoulder: np.ndarray, frame: ArmFrame, lengths: ArmLengths, hand: 
         note = (note + "; " if note else "") + \
             f"swivel moved {math.degrees(best[0] - swivel):+.0f} deg for the joint limits"
     phi, q = best
+    wrist = q.violations(limits)
+    if wrist:
+        note = (note + "; " if note else "") + f"{','.join(wrist)} at the limit"
+        q = clip_angles(q, limits)
     points = forward_kinematics(shoulder, frame, lengths, q)
     return ArmSolution(q, points, phi, shortfall, note)

@@ -144,6 +144,12 @@ class JointLimits:
 
 HUMAN_LIMITS = JointLimits()
 
+# The pace of a person showing a robot how (median, low, high): a factor on the Fitts
+# durations' speed, so 0.65 makes every movement about 1.5x as long as everyday reaching.
+# My choice, measured against the robot: at everyday pace the mapped joints of a carry
+# exceed Baxter's 2 rad/s in about half the demonstrations (docs/human_teacher.md).
+TEACHING_PACE = (0.65, 0.55, 0.75)
+
 
 # --------------------------------------------------------------------------- the population
 @dataclass(frozen=True)
@@ -156,7 +162,9 @@ class Person:
     pitch they keep anyway; ``speed`` divides every movement time; ``knee_bend`` (m) is how
     far the hips drop while bowing; ``pauses`` (grasp, release) are the seconds they hold
     still; ``motor_noise`` (s) scales the signal-dependent noise (m per m/s of hand speed);
-    ``reaction`` (s) is their delay in seeing the robot."""
+    ``reaction`` (s) is their delay in seeing the robot; ``pace`` (<= 1) is how much slower
+    than their everyday reaching they move when they show a robot how (it multiplies
+    ``speed``: people teaching a robot move slowly and deliberately)."""
 
     segments: dict[str, float]
     arm: str = "right"
@@ -169,6 +177,7 @@ class Person:
     motor_noise: float = 0.012
     reaction: float = 0.2
     seed: int | None = None
+    pace: float = TEACHING_PACE[0]
 
     def __post_init__(self) -> None:
         if self.arm not in ARMS:
@@ -181,6 +190,8 @@ class Person:
             raise ValueError(f"segment lengths must be positive, got {bad}")
         if not 0.3 <= self.speed <= 3.0:
             raise ValueError(f"speed must be a human factor in [0.3, 3], got {self.speed}")
+        if not 0.2 <= self.pace <= 1.0:
+            raise ValueError(f"pace must be a teaching slow-down in [0.2, 1], got {self.pace}")
 
     @classmethod
     def nominal(cls, arm: str = "right") -> Person:
@@ -208,7 +219,8 @@ class Person:
             pauses=(float(0.3 + 0.3 * u[6]), float(0.3 + 0.3 * u[7])),
             motor_noise=float(rng.uniform(0.008, 0.016)),
             reaction=float(rng.uniform(0.15, 0.25)),
-            seed=int(rng.integers(2**31)))
+            seed=int(rng.integers(2**31)),
+            pace=float(rng.uniform(*TEACHING_PACE[1:])))  # drawn last: the rest as before
 
     def with_habits(self, **changes: object) -> Person:
         """This person with some habits changed (how the person adapts)."""

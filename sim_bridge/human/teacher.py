@@ -99,7 +99,8 @@ class HumanTeacherConfig:
     block_offset: tuple[float, float, float] = (0.01, 0.035, -0.025)  # held block from the hand
     #   joint: forward, inward, up in the person's horizontal frame (beside the fist)
     hand_pitch: float = math.radians(45)  # the hand points forward, this far down
-    table_gap: float = 0.22  # m, pelvis behind the table's edge
+    table_gap: float = 0.35  # m, pelvis behind the table's edge: a person showing a robot
+    #   stands back so that the reach goes out over the table (docs/human_teacher.md)
     rate_hz: float = 30.0
     noise: bool = True  # False: exact skeletons, no inferred joints, no drops, no jitter
     noise_scale: float = 1.0
@@ -154,6 +155,7 @@ class HumanTeacher:
         self._prev_dropped = False
         self._block = np.full(3, np.nan)
         self._block_demo = -1
+        self._not_before: dict[int, float] = {}  # demonstration -> earliest start (asked again)
         self._idle_stance = self.stance_for(self.person, np.asarray(cfg.block_start))
 
     # ------------------------------------------------------------------ frames of reference
@@ -248,7 +250,7 @@ class HumanTeacher:
         offset = self.block_offset(stance)
         rest = self.rest_hand(block, stance)
         segs, events = plan_segments(person, rest, block - offset, placed - offset, rng,
-                                     speed=person.speed * self.watcher.speed_gain)
+                                     speed=person.speed * person.pace * self.watcher.speed_gain)
         total = segs[-1].t1
         noise = MotorNoise(rng, total, person.motor_noise if cfg.noise else 0.0)
         return DemoPlan(index, t_start, segs, block, placed, stance, noise, events)
@@ -265,11 +267,30 @@ class HumanTeacher:
             if self.demos else 0.0
 
     def _start_of(self, index: int) -> float:
-        """When demonstration ``index`` starts: needs only the plans before it."""
+        """When demonstration ``index`` starts: needs only the plans before it (and, for one
+        asked for again, not before the person has read why)."""
         if index == 0:
-            return self.config.lead_in_s
+            return max(self.config.lead_in_s, self._not_before.get(0, 0.0))
         prev = self.plan(index - 1)
-        return prev.t_start + prev.duration + self.config.pause_s
+        return max(prev.t_start + prev.duration + self.config.pause_s,
+                   self._not_before.get(index, 0.0))
+
+    def _last_started(self, t: float) -> int:
+        """The last demonstration begun by teacher time ``t`` (-1: none yet)."""
+        return max((p.index for p in self._plans if p.t_start <= t), default=-1)
+
+    def demonstrate_again(self, t: float, reasons: list[str]) -> list[Adaptation]:
+        """The learner refused the last demonstration (read on the screen at teacher time
+        ``t``, with its ``reasons``): the person gives one more, adapting to the reasons
+        first when feedback is on. Demonstrations not yet begun are planned again with the
+        new habits. Returns the adaptations this refusal caused (none with feedback off)."""
+        demo = self._last_started(t)
+        changes = self.watcher.read_verdict(t, demo, reasons)
+        self._plans = [p for p in self._plans if p.t_start <= t]
+        self.demos += 1
+        # Reading the reasons and putting the block back takes a moment.
+        self._not_before[self.demos - 1] = t + self.person.reaction + self.config.pause_s
+        return changes
 
     def active(self, t: float) -> tuple[int, float]:
         """(demo index, time within it) at teacher time ``t``, or (-1, 0) between demos.

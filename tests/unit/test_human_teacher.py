@@ -109,7 +109,11 @@ def test_arm_fk_ik_round_trip_within_limits() -> None:
         hand_dir = (pts[3] - pts[2]) / lengths.hand
         sol = solve_arm(shoulder, frame, lengths, pts[3], hand_dir, math.radians(30))
         assert not sol.angles.violations(HUMAN_LIMITS)
-        np.testing.assert_allclose(sol.points[3], pts[3], atol=1e-9)
+        # The elbow does not move for the wrist: a wrist past its range stops at the limit
+        # (the note says so), which puts the hand up to a few centimetres off (here: 2.3 cm
+        # at most, 8 of the 50 postures).
+        exact = "wrist" not in sol.note
+        np.testing.assert_allclose(sol.points[3], pts[3], atol=1e-9 if exact else 0.025)
         # The same elbow comes back when the swivel is the one that produced it.
         back = solve_arm(shoulder, frame, lengths, pts[3], hand_dir, sol.swivel)
         np.testing.assert_allclose(back.points, sol.points, atol=1e-9)
@@ -203,3 +207,99 @@ def test_feedback_adapts_and_can_be_switched_off() -> None:
             assert all(a.cause.startswith(("table", "lag")) and a.change
                        for a in teacher.adaptations)
         assert len(teacher.feedback_log) > 0
+
+
+TABLE_REASON = "gripper 9.8 cm into the table at t=0.40 s (limit +0.0 cm from the table top)"
+S1_REASON = "right_s1 at its limit +1.05 rad in 64% of the samples (at most 10%)"
+FAST_REASON = ("right_e1 moves at 2.32 rad/s (99th percentile; fastest at t=1.17 s), over the "
+               "2.00 rad/s limit")
+
+
+def _through_first_demo(teacher: HumanTeacher) -> float:
+    """Step until the first demonstration is over; the teacher time then."""
+    while not teacher.truth or teacher.next_time <= teacher.truth[0].t_end:
+        teacher.step()
+    return teacher.next_time
+
+
+def test_a_refusal_is_read_as_a_person_would_and_each_change_logged_with_its_cause() -> None:
+    teacher = HumanTeacher(HumanTeacherConfig(seed=1, noise=False), demos=1)
+    t = _through_first_demo(teacher)
+    before = teacher.watcher.person
+    changes = teacher.demonstrate_again(t, [S1_REASON, TABLE_REASON, FAST_REASON,
+                                            "could not be checked: times must increase"])
+    causes = [a.cause.split(":")[1] for a in changes]
+    assert causes == ["s1_limit", "table", "fast", "None"]
+    assert all(a.t == t for a in changes) and changes == teacher.adaptations
+    after = teacher.watcher.person
+    # Arm hanging too low (table, S1): the elbow higher and a step back, each time.
+    assert math.isclose(after.swivel - before.swivel, math.radians(20))
+    back = -np.array([math.cos(teacher.config.scene.facing_yaw),
+                      math.sin(teacher.config.scene.facing_yaw)])
+    assert np.allclose(teacher.watcher.stance_shift, 0.12 * back)
+    assert after.bow == before.bow  # bowing less would lower the robot's gripper
+    assert teacher.watcher.speed_gain == pytest.approx(0.8)  # too fast: slower
+    assert "nothing to change" in changes[-1].change  # unread reasons are logged, not acted on
+    # The extra demonstration: planned with the new habits, after the person read the screen.
+    assert teacher.demos == 2
+    plan = teacher.plan(1)
+    assert plan.t_start >= t + teacher.person.reaction
+    stance0 = teacher.plan(0).stance
+    assert np.dot(np.asarray(plan.stance.xy) - np.asarray(stance0.xy), back) > 0.1
+    assert plan.duration > teacher.plan(0).duration  # slower
+    frames = teacher.frames()
+    assert len(teacher.truth) == 2 and teacher.finished
+    assert {f.demo for f in frames} >= {1}
+
+
+def test_without_feedback_the_person_demonstrates_again_with_the_same_habits() -> None:
+    teacher = HumanTeacher(HumanTeacherConfig(seed=1, noise=False, feedback=False), demos=1)
+    t = _through_first_demo(teacher)
+    person = teacher.watcher.person
+    assert teacher.demonstrate_again(t, [TABLE_REASON, FAST_REASON]) == []
+    assert teacher.adaptations == [] and teacher.watcher.person == person
+    assert teacher.demos == 2 and not teacher.finished
+    teacher.frames()
+    assert len(teacher.truth) == 2
+
+
+def test_a_demonstration_not_begun_is_planned_again_with_what_the_person_read() -> None:
+    teacher = HumanTeacher(HumanTeacherConfig(seed=2, noise=False), demos=2)
+    t = _through_first_demo(teacher)
+    early = teacher.plan(1)  # planned ahead, as the node does, with the old habits
+    assert early.t_start > t
+    teacher.demonstrate_again(t, [TABLE_REASON])
+    assert teacher.plan(1) is not early and teacher.demos == 3
+    assert teacher.plan(1).stance.xy != early.stance.xy
+
+
+def test_the_elbow_does_not_flip_for_the_wrist() -> None:
+    # A person whose habitual posture runs the wrist into its radial-deviation limit: the
+    # wrist stops there; the elbow does not jump to the other side of the arm (which sent the
+    # mapped joints past 10 rad/s before).
+    base = HumanTeacher(HumanTeacherConfig(seed=4), demos=1).person
+    person = base.with_habits(swivel=math.radians(30), bow=math.radians(10),
+                              stance_offset=(0.15, 0.0))
+    teacher = HumanTeacher(HumanTeacherConfig(seed=4, noise=False, person=person,
+                                              table_gap=0.22), demos=1)
+    swivels, notes = [], []
+    while not teacher.finished:
+        frame = teacher.step()
+        if frame.demo >= 0:
+            swivels.append(teacher._last_solution.swivel)
+            notes.append(teacher._last_solution.note)
+    assert any("wrist" in n for n in notes)  # the case arises ...
+    assert np.abs(np.diff(swivels)).max() < math.radians(12)  # ... and the elbow moves smoothly
+
+
+def test_people_teaching_a_robot_move_at_a_teaching_pace() -> None:
+    paces = [Person.sample(np.random.default_rng([s, 2])).pace for s in range(20)]
+    assert 0.55 <= min(paces) < max(paces) <= 0.75
+    everyday = HumanTeacher(HumanTeacherConfig(
+        seed=3, noise=False, person=Person.sample(np.random.default_rng([3, 2])).with_habits(
+            pace=1.0)), demos=1)
+    teaching = HumanTeacher(HumanTeacherConfig(seed=3, noise=False), demos=1)
+    ratio = teaching.duration(0) / everyday.duration(0)
+    assert ratio > 1.2  # pauses aside, every movement lasts 1/pace as long
+    with pytest.raises(ValueError, match="pace"):
+        teaching.person.with_habits(pace=1.5)
