@@ -62,7 +62,7 @@ class DemoOptions:
     port: int = DEFAULT_PORT
     timeout_s: float = 600.0
     video: bool = True
-    teacher: str = "robot_inverse"  # the teacher node's model: human or robot_inverse
+    teacher: str = "human"  # the teacher node's model: human or robot_inverse (a test tool)
     teach_video: bool = False  # also film the teaching (teaching.mp4 beside reproduction.mp4)
     nodes_log: Path = field(init=False)
 
@@ -518,9 +518,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, default=0, help="bus port (default 7447, or a free one)")
     p.add_argument("--timeout", type=float, default=600.0, help="give up after S seconds per phase")
     p.add_argument("--no-video", action="store_true", help="skip reproduction.mp4")
-    p.add_argument("--teacher", choices=TEACHER_CHOICES, default="robot-inverse",
-                   help="who teaches: human or robot-inverse (a test tool); default "
-                        "robot-inverse")
+    p.add_argument("--teacher", choices=TEACHER_CHOICES, default="human",
+                   help="who teaches: human (the default) or robot-inverse (a test tool)")
     p.add_argument("--teach-video", action="store_true",
                    help=f"also film the teaching to {TEACH_VIDEO} (person and robot)")
     p.set_defaults(func=cmd_demo)

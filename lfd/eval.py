@@ -171,7 +171,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--timeout", type=float, default=300.0, help="give up a trial after S seconds")
     p.add_argument("--real-time", action="store_true", help="simulate at real time (default: fast)")
     p.add_argument("--video", action="store_true", help="write trial-SEED.mp4 for each trial")
-    p.add_argument("--teacher", choices=TEACHER_CHOICES, default="robot-inverse",
-                   help="who teaches when there is no --model: human or robot-inverse (a test "
-                        "tool); default robot-inverse")
+    p.add_argument("--teacher", choices=TEACHER_CHOICES, default="human",
+                   help="who teaches when there is no --model: human (the default) or "
+                        "robot-inverse (a test tool)")
     p.set_defaults(func=cmd_eval)

@@ -211,7 +211,7 @@ class TeachOptions:
     speed: float = 1.0
     arm: str = "right"
     noise: bool = True
-    teacher: str = "robot_inverse"  # the teacher node's model: human or robot_inverse
+    teacher: str = "human"  # the teacher node's model: human or robot_inverse (a test tool)
     feedback: bool = True  # the person adapts to what the robot does
     pause_s: float = 2.0
     timeout_s: float = 0.0  # wall seconds (0: derived from the number of demos)
@@ -387,10 +387,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--arm", choices=("right", "left"), default="right", help="robot arm taught")
     p.add_argument("--pause", type=float, default=2.0, help="rest between demonstrations (s)")
     p.add_argument("--no-noise", action="store_true", help="exact skeletons (no Kinect noise)")
-    p.add_argument("--teacher", choices=TEACHER_CHOICES, default="robot-inverse",
-                   help="who teaches: human (a person's own arm and motion) or robot-inverse "
-                        "(the robot's IK path inverted into a skeleton; a test tool); default "
-                        "robot-inverse")
+    p.add_argument("--teacher", choices=TEACHER_CHOICES, default="human",
+                   help="who teaches: human (a person's own arm and motion; the default) or "
+                        "robot-inverse (the robot's IK path inverted into a skeleton; a test "
+                        "tool)")
     p.add_argument("--no-feedback", action="store_true",
                    help="the person does not adapt to what the robot does")
     p.add_argument("--video", default="", metavar="FILE.mp4",

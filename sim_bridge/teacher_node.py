@@ -94,7 +94,7 @@ class TeacherModel(Protocol):
 
 @dataclass
 class TeacherNodeConfig(NodeConfig):
-    model: str = "robot_inverse"  # who teaches: human (a person's own arm and motion) or robot_inverse (the robot's IK path inverted into a skeleton; a test tool)
+    model: str = "human"  # who teaches: human (a person's own arm and motion) or robot_inverse (the robot's IK path inverted into a skeleton; a test tool)
     seed: int = 0  # seeds the variability between demonstrations, the noise and the drops
     demos: int = 3  # demonstrations to give, then stand at rest
     pause_s: float = 2.0  # rest between demonstrations (s)

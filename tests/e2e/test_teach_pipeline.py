@@ -48,8 +48,10 @@ class ForceProbe(Node):
 @pytest.mark.slow
 @pytest.mark.timeout(400)
 async def test_teaching_session_is_segmented_and_followed(bus) -> None:
+    """The robot-inverse teacher (a test tool): its intended robot path is known, so how
+    closely the robot follows it can be measured."""
     lines: list[str] = []
-    opt = teach.TeachOptions(demos=DEMOS, seed=1, timeout_s=300.0)
+    opt = teach.TeachOptions(demos=DEMOS, seed=1, timeout_s=300.0, teacher="robot_inverse")
     probe = ForceProbe(bus=bus)
     probe_task = asyncio.create_task(probe.run(install_signals=False))
     try:
@@ -100,6 +102,45 @@ async def test_teaching_session_is_segmented_and_followed(bus) -> None:
     assert err.size > 500
     assert len(probe.forces) > 1000 and max(probe.forces) < 20.0, "the gripper touched something"
     assert rms < 0.05 and p95 < 0.09
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+async def test_the_default_human_teacher_is_segmented_and_accepted(bus) -> None:
+    """``lfd teach`` as it runs by default: the human teacher, feedback on. Every
+    demonstration it gives is segmented at its true contact and set-down, and the session
+    ends with ``DEMOS`` accepted (a refused one is given again, adapted)."""
+    lines: list[str] = []
+    opt = teach.TeachOptions(demos=DEMOS, seed=1, timeout_s=300.0)
+    assert opt.teacher == "human" and opt.feedback
+    code, nodes = await teach.run_session(opt, bus, printer=lines.append)
+    print("\n".join(lines))
+    teacher_node, operator = nodes["teacher"], nodes["operator"]
+    assert code == 0, "\n".join(lines)
+    assert len(operator.accepted) == DEMOS
+    truth = teacher_node.teacher.truth
+    starts = [s for s in operator.segments if s.event == "start"]
+    ends = [s for s in operator.segments if s.event != "start"]
+    assert len(starts) == len(ends) == DEMOS + len(operator.refused) <= len(truth)
+    report = []
+    for k, (start_ev, end_ev) in enumerate(zip(starts, ends, strict=True)):
+        tr = truth[k]
+        start = teacher_node.teacher_time(start_ev.start_stamp_ns)
+        end = teacher_node.teacher_time(end_ev.end_stamp_ns)
+        d_start, d_end = (start - tr.contact) / FRAME_S, (end - tr.placed) / FRAME_S
+        report.append(f"demo {k}: start {d_start:+.1f} frames from contact, end {d_end:+.1f} "
+                      f"from placed ({end_ev.reason})")
+        # The start is as sharp as with the robot-inverse teacher. The end is called when the
+        # block is near its target and slow; a person's bell-shaped set-down gets there
+        # before the truth's "placed", the instant the motion stops (measured 11 to 18 frames
+        # early; docs/human_teacher.md). What this test holds is that the segment covers the
+        # carry: it ends after the lift and before the release (when the session lasted
+        # until the release).
+        assert abs(d_start) <= 3.0, report[-1]
+        assert end > tr.lift, report[-1]
+        assert math.isnan(tr.release) or end <= tr.release + 3 * FRAME_S, report[-1]
+        assert end_ev.reason == "placed", report[-1]
+    print("\n".join(report))
 
 
 # --------------------------------------------------------------------------- node level

@@ -61,7 +61,9 @@ def _manifest(tmp: Path) -> Path:
     demos = math.ceil(SOAK_S / DEMO_S) + 8  # spares: discarded demos, the wind-down
     args = {
         "sim_bridge": ["--scene", "teach"],
-        "teacher": ["--demos", str(demos)],
+        # The robot-inverse test tool: its demonstrations are never refused and take DEMO_S
+        # each, so the cycles per minute (and the memory figures) compare across soaks.
+        "teacher": ["--model", "robot_inverse", "--demos", str(demos)],
         "learner": ["--data-dir", str(tmp / "data"), "--duration-s", "8"],
         # As `lfd demo` runs it: its defaults (see deploy/sessions/demo.toml).
         "sequencer": ["--machine.demos-to-learn", "3"],

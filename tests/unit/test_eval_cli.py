@@ -98,7 +98,7 @@ def test_eval_results_and_table_report_the_transport_path_per_trial(tmp_path, ca
     results = json.loads((tmp_path / "results.json").read_text())
     trials = results["trials"]
     assert [(t["transport_path"], t["transport_reason"]) for t in trials] == list(paths.values())
-    assert results["taught_by"] == "robot_inverse"  # who taught the skill the trials ran
+    assert results["taught_by"] == "human"  # who taught the skill the trials ran
     ev.print_table()
     out = capsys.readouterr().out
     assert "transport" in out.splitlines()[1]  # the table's header

@@ -26,17 +26,6 @@ from tests.helpers import REPO
 from tests.unit.test_sessions import run_config
 
 
-def _human_landed() -> bool:
-    try:
-        from sim_bridge.human import HumanTeacher  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-HUMAN_LANDED = _human_landed()  # the other teacher is written alongside: run its test once there
-
-
 def parse(argv: list[str]) -> argparse.Namespace:
     return build_parser().parse_args(argv)
 
@@ -44,12 +33,19 @@ def parse(argv: list[str]) -> argparse.Namespace:
 # --------------------------------------------------------------------------- the node's model
 
 
-def test_the_default_model_is_the_robot_inverse_teacher() -> None:
+def test_the_default_model_is_the_human_teacher() -> None:
+    from sim_bridge.human import HumanTeacher
+
+    c = TeacherNodeConfig(demos=1, seed=4)
+    assert c.model == "human" and isinstance(make_teacher(c), HumanTeacher)
+
+
+def test_the_robot_inverse_model_builds_the_test_tool() -> None:
     from sim_bridge.robot_inverse_teacher import Teacher
 
-    c = TeacherNodeConfig(demos=1, seed=4, feedback=False, w1=-1.2)
+    c = TeacherNodeConfig(model="robot_inverse", demos=1, seed=4, feedback=False, w1=-1.2)
     teacher = make_teacher(c)
-    assert c.model == "robot_inverse" and isinstance(teacher, Teacher)
+    assert isinstance(teacher, Teacher)
     assert teacher.demos == 1 and teacher.config.seed == 4
     assert teacher.config.closed_loop is False  # feedback off: it ignores the robot's hand
     assert teacher.config.mapper.wrist == (0.0, -1.2, 0.0)
@@ -58,7 +54,7 @@ def test_the_default_model_is_the_robot_inverse_teacher() -> None:
 def test_the_robot_inverse_teacher_inverts_the_mappers_default_w1_unless_told() -> None:
     from services.mapper.skeleton_map import DEFAULT_W1
 
-    teacher = make_teacher(TeacherNodeConfig(demos=0))
+    teacher = make_teacher(TeacherNodeConfig(model="robot_inverse", demos=0))
     assert teacher.config.mapper.wrist == (0.0, DEFAULT_W1, 0.0)  # type: ignore[attr-defined]
     assert teacher.config.closed_loop is True  # type: ignore[attr-defined]
 
@@ -79,7 +75,7 @@ def test_the_robots_blocks_and_w1_belong_to_the_robot_inverse_teacher_only() -> 
 
 def test_bad_robot_inverse_settings_fail_when_the_config_is_made() -> None:
     with pytest.raises(ValueError, match="lead_in_s must cover lead_in_hold_s"):
-        TeacherNodeConfig(lead_in_s=1.0)  # TeacherConfig's own check: the lead-in is 3.5 s
+        TeacherNodeConfig(model="robot_inverse", lead_in_s=1.0)  # TeacherConfig's own check: the lead-in is 3.5 s
 
 
 def test_the_human_model_without_its_package_says_which_package_is_missing(
@@ -90,7 +86,6 @@ def test_the_human_model_without_its_package_says_which_package_is_missing(
         make_teacher(c)
 
 
-@pytest.mark.skipif(not HUMAN_LANDED, reason=f"{HUMAN_PACKAGE}.HumanTeacher has not landed yet")
 def test_the_human_model_builds_the_human_teacher() -> None:
     from sim_bridge.human import HumanTeacher
 
@@ -129,7 +124,6 @@ def test_the_teacher_node_module_imports_neither_the_mapper_nor_the_executor() -
     assert "services.mapper.skeleton_map" in robot and "services.executor.ik" in robot
 
 
-@pytest.mark.skipif(not HUMAN_LANDED, reason=f"{HUMAN_PACKAGE}.HumanTeacher has not landed yet")
 def test_the_node_builds_the_human_teacher_without_the_mapper_or_the_executor() -> None:
     node = "from sim_bridge.teacher_node import TeacherNodeConfig, make_teacher"
     assert loaded_after(f"{node}; make_teacher(TeacherNodeConfig(model='human', demos=1))") == []
@@ -138,7 +132,7 @@ def test_the_node_builds_the_human_teacher_without_the_mapper_or_the_executor() 
 def test_lfd_run_teacher_takes_the_model_and_feedback_flags() -> None:
     c = run_config("teacher", ["--model", "human", "--feedback", "false"])
     assert c.model == "human" and c.feedback is False
-    assert run_config("teacher", ["--w1", "-1.2"]).w1 == -1.2  # the robot-inverse default model
+    assert run_config("teacher", ["--model", "robot_inverse", "--w1", "-1.2"]).w1 == -1.2
     with pytest.raises(cfg.ConfigError, match="model must be one of human, robot_inverse"):
         run_config("teacher", ["--model", "person"])
     with pytest.raises(cfg.ConfigError, match="unknown field 'closed_loop'"):
@@ -148,10 +142,10 @@ def test_lfd_run_teacher_takes_the_model_and_feedback_flags() -> None:
 # --------------------------------------------------------------------------- lfd teach
 
 
-def test_lfd_teach_defaults_to_the_robot_inverse_teacher_with_feedback() -> None:
+def test_lfd_teach_defaults_to_the_human_teacher_with_feedback() -> None:
     opt = teach.teach_options(parse(["teach"]))
     c = teach.node_configs(opt)
-    assert c["teacher"].model == "robot_inverse" and c["teacher"].feedback is True
+    assert c["teacher"].model == "human" and c["teacher"].feedback is True
     assert c["sim_bridge"].video_path == ""  # no film unless asked
 
 
@@ -187,7 +181,7 @@ def test_lfd_teach_refuses_an_unknown_teacher() -> None:
 
 
 def test_lfd_demo_passes_the_teacher_to_the_teacher_node(tmp_path: Path) -> None:
-    for flag, model in (([], "robot_inverse"), (["--teacher", "human"], "human")):
+    for flag, model in (([], "human"), (["--teacher", "robot-inverse"], "robot_inverse")):
         args = parse(["demo", "--out", str(tmp_path), *flag])
         d = Demo(DemoOptions(out=tmp_path, teacher=args.teacher.replace("-", "_")))
         c = run_config("teacher", [*d.common(), *d.teacher_args()])
