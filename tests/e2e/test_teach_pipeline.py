@@ -132,7 +132,7 @@ async def test_the_default_human_teacher_is_segmented_and_accepted(bus) -> None:
                       f"from placed ({end_ev.reason})")
         # The start is as sharp as with the robot-inverse teacher. The end is called when the
         # block is near its target and slow; a person's bell-shaped set-down gets there
-        # before the truth's "placed", the instant the motion stops (measured 11 to 18 frames
+        # before the truth's "placed", the instant the motion stops (measured 7 to 21 frames
         # early; docs/human_teacher.md). What this test holds is that the segment covers the
         # carry: it ends after the lift and before the release (when the session lasted
         # until the release).
