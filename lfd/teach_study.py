@@ -126,6 +126,20 @@ def seed_list(text: str) -> list[int]:
     return seeds
 
 
+REFUSAL_KINDS = (("into the table", "table"), ("at its limit", "limit"), ("rad/s", "speed"))
+
+
+def refusal_kinds(reasons: list[str]) -> str:
+    """How often each kind of reason was given ("table 3, limit 1"); the full texts are in
+    results.json. A reason of no known kind counts as "other"."""
+    counts: dict[str, int] = {}
+    for text in reasons:
+        for part in text.split("; "):
+            kind = next((k for marker, k in REFUSAL_KINDS if marker in part), "other")
+            counts[kind] = counts.get(kind, 0) + 1
+    return ", ".join(f"{k} {n}" for k, n in counts.items())
+
+
 def table(sessions: list[SessionRow], demos: list[DemoRow], want: int) -> str:
     """One line per seed, then the totals (a session counts when ``want`` were accepted)."""
     lines = [f"{'seed':>5} {'code':>4} {'segm':>4} {'acc':>3} {'ref':>3} {'adapt':>5} "
@@ -135,7 +149,7 @@ def table(sessions: list[SessionRow], demos: list[DemoRow], want: int) -> str:
         s1 = [v for d in rows for v in d.ranges["s1"]]
         tips = [d.fingertip_height_m for d in rows if math.isfinite(d.fingertip_height_m)]
         ends = [d.end_from_b_m for d in rows if d.accepted]
-        why = "; ".join(r for d in rows for r in d.reasons)
+        why = refusal_kinds([r for d in rows for r in d.reasons])
         lines.append(
             f"{s.seed:>5} {s.code:>4} {s.segmented:>4} {s.accepted:>3} {s.refused:>3} "
             f"{len(s.adaptations):>5} "

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from lfd.teach_study import SessionRow, demo_rows, seed_list, table
+from lfd.teach_study import SessionRow, demo_rows, refusal_kinds, seed_list, table
 from protocol import kinematics
 from protocol.arrays import NDArray
 from protocol.messages import Demonstration
@@ -78,3 +78,10 @@ def test_table_has_a_line_per_seed_and_the_totals(tmp_path) -> None:
     assert lines[2].split()[:2] == ["4", "1"]
     assert "every demonstration accepted: 0 of 2" in lines[-1]  # seed 3 had 1 of 3
     assert "adaptations 1" in lines[-1]
+
+
+def test_refusals_are_counted_by_kind() -> None:
+    reasons = ["right_s1 at its limit +1.05 rad in 30% of the samples (at most 10%); gripper "
+               "9.6 cm into the table at t=0.07 s", "gripper 2.0 cm into the table at t=0.40 s",
+               "right_e1 moves at 2.88 rad/s (99th percentile)", "could not be checked: short"]
+    assert refusal_kinds(reasons) == "limit 1, table 2, speed 1, other 1"
