@@ -112,6 +112,8 @@ def samples() -> dict[type[m.Message], m.Message]:
         m.ExecutorResult(goal_id="hostile", action="hold", success=False, detail={"x": 1.0}),
         m.Health(node="hostile", uptime_s=1.0),
         m.NodeInfo(node="hostile", kind="hostile", config_json="{}"),
+        m.DemoVerdict(demo_id="hostile", skill="hostile", arm=ARM, accepted=False,
+                      reasons=["hostile"], figures={"x": 1.0}),
     ) for t in [type(msg)]}
 
 
