@@ -29,6 +29,7 @@ from protocol.baxter import arm_joint_names, joint_columns
 from services.learner.feasibility import FeasibilityConfig, check_demonstration
 from services.learner.store import DemoStore
 from services.runtime import BusConfig, free_port, run_node
+from sim_bridge.human.adapt import Adaptation
 from sim_bridge.teach_scene import Task
 
 CARRY_JOINTS = ("s0", "s1", "e0", "e1")  # what the learned skill is made of
@@ -103,7 +104,8 @@ def run_one(seed: int, opt: TeachOptions, out: Path) -> tuple[SessionRow, list[D
     verdicts = {d: True for d in operator.accepted}  # type: ignore[attr-defined]
     refused = dict(operator.refused)  # type: ignore[attr-defined]
     verdicts.update({d: False for d in refused if d})
-    adaptations = [f"{a[0]:.1f} s: {a[1]} -> {a[2]}" for a in getattr(teacher, "adaptations", [])]
+    # The robot-inverse test tool does not adapt: it has no adaptations to list.
+    adaptations = [format_adaptation(a) for a in getattr(teacher, "adaptations", [])]
     session = SessionRow(seed, code, operator.ends, len(operator.accepted),  # type: ignore[attr-defined]
                          len(refused), adaptations, time.monotonic() - t0)
     feasibility = nodes["learner"].config.feasibility  # type: ignore[attr-defined]
@@ -112,6 +114,11 @@ def run_one(seed: int, opt: TeachOptions, out: Path) -> tuple[SessionRow, list[D
     wrist = (w0, w1, w2) if opt.arm == "right" else (-w0, w1, -w2)  # the mapper's mirror
     return session, demo_rows(seed, DemoStore(data_dir), opt.arm, verdicts, refused,
                               feasibility, wrist)
+
+
+def format_adaptation(a: Adaptation) -> str:
+    """"t s: cause -> what changed", as the table and results.json list them."""
+    return f"{a.t:.1f} s: {a.cause} -> {a.change}"
 
 
 def seed_list(text: str) -> list[int]:

@@ -8,12 +8,20 @@ import math
 import numpy as np
 import pytest
 
-from lfd.teach_study import SessionRow, demo_rows, refusal_kinds, seed_list, table
+from lfd.teach_study import (
+    SessionRow,
+    demo_rows,
+    format_adaptation,
+    refusal_kinds,
+    seed_list,
+    table,
+)
 from protocol import kinematics
 from protocol.arrays import NDArray
 from protocol.messages import Demonstration
 from services.learner.feasibility import FeasibilityConfig
 from services.learner.store import DemoStore
+from sim_bridge.human.adapt import Adaptation
 from sim_bridge.teach_scene import Task
 
 WRIST = (0.0, -1.35, 0.0)
@@ -85,3 +93,9 @@ def test_refusals_are_counted_by_kind() -> None:
                "9.6 cm into the table at t=0.07 s", "gripper 2.0 cm into the table at t=0.40 s",
                "right_e1 moves at 2.88 rad/s (99th percentile)", "could not be checked: short"]
     assert refusal_kinds(reasons) == "limit 1, table 2, speed 1, other 1"
+
+
+def test_an_adaptation_reads_as_when_why_and_what() -> None:
+    a = Adaptation(12.25, "refused:table: gripper 2.0 cm into the table", "swivel 28->38 deg")
+    assert format_adaptation(a) == ("12.2 s: refused:table: gripper 2.0 cm into the table -> "
+                                    "swivel 28->38 deg")
