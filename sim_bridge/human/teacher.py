@@ -14,7 +14,7 @@ import numpy as np
 
 from protocol.baxter import ARMS
 from protocol.cameras import quat_to_matrix
-from protocol.kinect import JOINT_INDEX, N_JOINTS, PUPPET_JOINTS, TRACKED
+from protocol.kinect import JOINT_INDEX, N_JOINTS, TRACKED
 from sim_bridge.human.adapt import Adaptation, Watcher
 from sim_bridge.human.arm import ArmAngles, ArmFrame, ArmLengths, forward_kinematics, solve_arm
 from sim_bridge.human.body import ARM_CHAIN, Person, Stance, shoulder_of, trunk, trunk_frame
@@ -28,61 +28,12 @@ from sim_bridge.human.motion import (
 )
 from sim_bridge.human.scene import BLOCK_HALF_HEIGHT, STACK_HEIGHT, Scene
 from sim_bridge.kinect_noise import DROP_RATE, KinectNoise
+from sim_bridge.teacher_frames import DemoTruth, TeacherFrame
 
 J = JOINT_INDEX
 KINECT_FROM_OPTICAL = np.diag([-1.0, -1.0, 1.0])
 # The idle arm hangs relaxed beside the body, elbow a little bent.
 IDLE_ARM = ArmAngles(math.radians(10), math.radians(8), 0.0, math.radians(30))
-NO_ROBOT = np.full(7, np.nan)  # a human teacher has no robot angles to show
-
-
-@dataclass
-class DemoTruth:
-    """What really happened in one demonstration (teacher seconds); the fields of the
-    robot-inverse teacher's ``DemoTruth`` (that module imports the mapper)."""
-
-    index: int
-    t_start: float
-    t_end: float = math.nan
-    grasp: float = math.nan  # the hand closes on the block
-    lift: float = math.nan  # the block starts to move
-    placed: float = math.nan  # the block is set down on the target
-    release: float = math.nan  # the hand opens
-    contact: float = math.nan  # first frame with the hand within contact_distance of the block
-    block_start: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
-    block_placed: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
-
-
-@dataclass(frozen=True)
-class TeacherFrame:
-    """One Kinect frame and the truth behind it; the fields of the robot-inverse teacher's
-    ``TeacherFrame``. ``q_command``, ``q_intended`` and ``robot_hand_intended`` are NaN: the
-    person shows no robot angles and intends no robot hand (the mapper makes the angles)."""
-
-    index: int
-    t: float  # teacher seconds
-    plan_time: float  # where the person is in their plan (= t: this teacher keeps no lead)
-    dropped: bool  # the Kinect lost this frame: do not publish the skeleton
-    positions: np.ndarray  # (25, 3) as the Kinect reports them (noisy; NaN where lost)
-    states: np.ndarray  # (25,) uint8 tracking states
-    true_kinect: np.ndarray  # (25, 3) noise-free, Kinect frame
-    true_base: np.ndarray  # (25, 3) noise-free, base frame
-    hand_base: np.ndarray  # the demonstrating hand (Kinect HandRight/HandLeft joint)
-    hand_kinect: np.ndarray
-    block_base: np.ndarray  # the person's block centre
-    block_kinect: np.ndarray
-    grasping: bool
-    phase: Phase
-    demo: int  # index of the demonstration under way, -1 between them
-    q_command: np.ndarray = field(default_factory=lambda: NO_ROBOT.copy())
-    q_intended: np.ndarray = field(default_factory=lambda: NO_ROBOT.copy())
-    robot_hand_intended: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
-    arm_angles: ArmAngles | None = None  # the person's own arm (rad)
-    bow: float = 0.0  # trunk pitch (rad)
-
-    def puppet_points(self) -> dict[str, np.ndarray]:
-        """Base-frame points for Simulator.pose_puppet / PuppetState."""
-        return {k: self.true_base[J[v]] for k, v in PUPPET_JOINTS.items()}
 
 
 @dataclass(frozen=True)

@@ -7,13 +7,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from protocol.baxter import ARMS
 from protocol.cameras import quat_to_matrix
-from protocol.kinect import JOINT_INDEX, N_JOINTS, PUPPET_JOINTS, TRACKED
+from protocol.kinect import JOINT_INDEX, N_JOINTS, TRACKED
 from services.mapper.skeleton_map import map_batch
 from sim_bridge.kinect_noise import KinectNoise
 from sim_bridge.robot_inverse_teacher.body import Person, stand
@@ -28,55 +27,10 @@ from sim_bridge.robot_inverse_teacher.plan import (
     min_jerk,
 )
 from sim_bridge.teach_scene import Task
+from sim_bridge.teacher_frames import DemoTruth, TeacherFrame
 
 J = JOINT_INDEX
 KINECT_FROM_OPTICAL = np.diag([-1.0, -1.0, 1.0])
-
-
-@dataclass
-class DemoTruth:
-    """What really happened in one demonstration (teacher seconds)."""
-
-    index: int
-    t_start: float
-    t_end: float = math.nan
-    grasp: float = math.nan  # the hand closes on the block
-    lift: float = math.nan  # the block starts to move
-    placed: float = math.nan  # the block is set down on the target
-    release: float = math.nan  # the hand opens
-    contact: float = math.nan  # first frame with the hand within contact_distance of the block
-    block_start: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
-    block_placed: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
-
-
-@dataclass(frozen=True)
-class TeacherFrame:
-    """One Kinect frame and the truth behind it."""
-
-    index: int
-    t: float  # teacher seconds
-    plan_time: float  # where the person is in the plan: t + the lead over a lagging robot
-    dropped: bool  # the Kinect lost this frame: do not publish the skeleton
-    positions: np.ndarray  # (25, 3) as the Kinect reports them (noisy; NaN where lost)
-    states: np.ndarray  # (25,) uint8 tracking states
-    true_kinect: np.ndarray  # (25, 3) noise-free, Kinect frame
-    true_base: np.ndarray  # (25, 3) noise-free, base frame
-    hand_base: np.ndarray  # the demonstrating hand (Kinect HandRight/HandLeft joint)
-    hand_kinect: np.ndarray
-    block_base: np.ndarray  # the person's block centre
-    block_kinect: np.ndarray
-    grasping: bool
-    phase: Phase
-    demo: int  # index of the demonstration under way, -1 between them
-    q_command: np.ndarray  # (7,) the robot angles this skeleton maps to (noise-free)
-    q_intended: np.ndarray  # (7,) the planned angles shown (at plan_time, no PI correction)
-    robot_hand_intended: np.ndarray  # (3,) robot hand the plan wants at t, base frame
-
-    def puppet_points(self) -> dict[str, np.ndarray]:
-        """Base-frame points for Simulator.pose_puppet / PuppetState."""
-        return {k: self.true_base[J[v]] for k, v in PUPPET_JOINTS.items()}
-
-
 
 
 class Teacher:
