@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 
 from protocol.baxter import ARMS
+from protocol.workcell import TABLE_Z  # noqa: F401 - the teach scene's table top, for its users
 
 # scene_teach.xml's head camera (optical frame: x right, y down, z forward) in the base frame,
 # as Simulator.camera_info("head_camera") reports it; the Kinect frame is this with x and y
@@ -19,7 +20,6 @@ HEAD_CAMERA_ORIENTATION = (0.29883605, -0.64085647, 0.64085647, -0.29883605)
 # scene_teach.xml's teacher_target (blue) block centre, base frame; the table top is at
 # z = -0.18 and the floor at z = -0.93.
 TEACHER_TARGET = (1.38, 0.15, -0.1675)
-TABLE_Z = -0.18
 FLOOR_Z = -0.93
 BLOCK_HALF_HEIGHT = 0.0125  # MEGA-style brick body (studs not counted)
 

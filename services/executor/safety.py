@@ -23,6 +23,7 @@ import numpy as np
 
 from protocol.arrays import finite_array
 from protocol.baxter import JOINT_SUFFIXES, LOWER, MAX_SPEED, UPPER
+from protocol.workcell import FINGERTIP_Z, TABLE_X, TABLE_Y, TABLE_Z
 
 N_JOINTS = 7
 
@@ -371,7 +372,7 @@ __all__ = [
 # with the gripper open), the palm's lower corners (5 x 11 cm, 4 cm down), the point between
 # the pads and the hand frame's origin.
 GRIPPER_POINTS = np.array(
-    [[x, y, 0.068] for x in (-0.01, 0.01) for y in (-0.054, 0.054)]
+    [[x, y, FINGERTIP_Z] for x in (-0.01, 0.01) for y in (-0.054, 0.054)]
     + [[x, y, 0.04] for x in (-0.025, 0.025) for y in (-0.055, 0.055)]
     + [[0.0, 0.0, 0.07], [0.0, 0.0, 0.0]])
 # Joint frames (indices into kinematics.fk_all's poses) whose origins must stay above it too: W0
@@ -387,9 +388,9 @@ class TableGuard:
     the arm's overshoot: the guard checks commands, and an arm that reverses at full speed
     runs several centimetres past its command before it stops."""
 
-    x_range: tuple[float, float] = (0.35, 1.45)
-    y_range: tuple[float, float] = (-0.6, 0.6)
-    z: float = -0.18
+    x_range: tuple[float, float] = TABLE_X
+    y_range: tuple[float, float] = TABLE_Y
+    z: float = TABLE_Z
     clearance: float = 0.05
 
     def __post_init__(self) -> None:

@@ -30,16 +30,7 @@ import numpy as np
 
 from protocol import kinematics
 from protocol.baxter import ARMS, LOWER, MAX_SPEED, UPPER, arm_joint_names
-
-# The table top of the assembly and teach scenes in the robot's base frame (m): the MJCF's
-# table_top box (sim_bridge/models/scene_*.xml) as the executor's TableGuard and
-# ActionSettings.table_z/_x/_y know it.
-TABLE_Z = -0.18
-TABLE_X = (0.35, 1.45)
-TABLE_Y = (-0.6, 0.6)
-# Fingertips along the hand z axis from the hand frame (baxter.xml's gripper: the pads' tips,
-# as services/executor/safety.py GRIPPER_POINTS has them).
-FINGERTIP_M = 0.068
+from protocol.workcell import FINGERTIP_Z, TABLE_X, TABLE_Y, TABLE_Z
 
 
 @dataclass(frozen=True)
@@ -52,7 +43,7 @@ class FeasibilityConfig:
     table_x: list[float] = field(default_factory=lambda: list(TABLE_X))  # table's x extent, base frame (m)
     table_y: list[float] = field(default_factory=lambda: list(TABLE_Y))  # table's y extent, base frame (m)
     table_margin_m: float = 0.0  # fingertips over the table lower than table_z + this (m): refused; 0: below the table top (the synthetic teacher's lowest: 7 cm above it); negative tolerates that much
-    fingertip_m: float = FINGERTIP_M  # fingertips along the hand z axis from the hand frame (m)
+    fingertip_m: float = FINGERTIP_Z  # fingertips along the hand z axis from the hand frame (m)
     limit_band_rad: float = 0.01  # a joint this close to (or beyond) a limit counts as at it (rad)
     max_at_limit_fraction: float = 0.1  # a joint at a limit in more than this fraction of the samples: refused
     speed_window_s: float = 0.1  # joint speed = its change over this window (s): smooths the noise

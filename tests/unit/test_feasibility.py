@@ -11,13 +11,9 @@ import pytest
 
 from protocol import kinematics
 from protocol.baxter import LOWER, UPPER, arm_joint_names
+from protocol.workcell import FINGERTIP_Z, TABLE_Z
 from services.executor import ik
-from services.learner.feasibility import (
-    FINGERTIP_M,
-    TABLE_Z,
-    FeasibilityConfig,
-    check_demonstration,
-)
+from services.learner.feasibility import FeasibilityConfig, check_demonstration
 
 NAMES = arm_joint_names("right")
 FPS = 30.0
@@ -72,14 +68,14 @@ def test_the_gripper_in_the_table_is_refused_with_depth_and_time() -> None:
     t, q = reach()
     # At t = 1.2 s the hand dips so that the fingertips are 3 cm into the table top.
     depth = 0.03
-    low = ik.solve_down("right", np.array([0.7, -0.4, TABLE_Z + FINGERTIP_M - depth]),
+    low = ik.solve_down("right", np.array([0.7, -0.4, TABLE_Z + FINGERTIP_Z - depth]),
                         math.pi, ik.neutral_down("right"))
     assert low.ok
     k = int(round(1.2 * FPS))
     weight = np.exp(-0.5 * ((t - t[k]) / 0.15) ** 2)[:, None]
     q = (1 - weight) * ik.neutral_down("right") + weight * low.q
     tips = kinematics.fk_hand("right", q[k])
-    assert tips[2, 3] - FINGERTIP_M - TABLE_Z == pytest.approx(-depth, abs=1e-3)
+    assert tips[2, 3] - FINGERTIP_Z - TABLE_Z == pytest.approx(-depth, abs=1e-3)
     v = check_demonstration(t, NAMES, q, "right")
     assert not v.accepted
     (reason,) = [r for r in v.reasons if r.startswith("gripper")]
