@@ -47,29 +47,10 @@ from protocol.messages import (
 )
 from services.runtime import Node, NodeConfig
 from sim_bridge.teach_scene import HEAD_CAMERA_ORIENTATION, HEAD_CAMERA_POSITION, Task
+from sim_bridge.teacher_frames import DemoTruth, TeacherFrame
 
 TEACHER_MODELS = ("human", "robot_inverse")  # TeacherNodeConfig.model: who teaches
 HUMAN_PACKAGE = "sim_bridge.human"  # where model "human" lives
-
-
-class TeacherFrame(Protocol):
-    """What the node publishes of one frame (both teachers' frames have it)."""
-
-    @property
-    def t(self) -> float: ...  # teacher seconds
-    @property
-    def demo(self) -> int: ...  # the demonstration under way, -1 between them
-    @property
-    def dropped(self) -> bool: ...  # the Kinect lost it: no skeleton goes out
-    @property
-    def positions(self) -> np.ndarray: ...  # (25, 3) as the Kinect reports them
-    @property
-    def states(self) -> np.ndarray: ...  # (25,) tracking states
-    @property
-    def block_base(self) -> np.ndarray: ...  # the person's block centre, base frame
-    @property
-    def grasping(self) -> bool: ...
-    def puppet_points(self) -> dict[str, np.ndarray]: ...  # base-frame points for the puppet
 
 
 class TeacherModel(Protocol):
@@ -77,7 +58,7 @@ class TeacherModel(Protocol):
     robot's hand as feedback, and each demonstration's truth."""
 
     demos: int
-    truth: list[Any]  # per ended demonstration: index, contact, grasp, lift, placed, release, t_end
+    truth: list[DemoTruth]  # per demonstration: contact, grasp, lift, placed, release, t_end
     @property
     def planned(self) -> int: ...
     @property
