@@ -28,7 +28,8 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from lfd.teach import TEACHER_CHOICES, check_session, session_file
+from lfd.sessions import check_session, session_file
+from lfd.teach import TEACHER_CHOICES
 from protocol import messages as m
 from services.runtime import (
     DEFAULT_PORT,

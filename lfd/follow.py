@@ -252,7 +252,7 @@ FOLLOW_NODES = ("sim_bridge", "smoother", "mapper", "executor", "skeleton_replay
 def node_configs(opt: FollowOptions) -> dict[str, NodeConfig]:
     """The config of every node of a follow session (the operator aside), by registry name:
     its table in deploy/sessions/follow.toml plus the options."""
-    from lfd.teach import check_session, make_config, session_file
+    from lfd.sessions import check_session, make_config, session_file
 
     session = session_file("follow")
     check_session(session, FOLLOW_NODES)

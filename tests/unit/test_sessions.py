@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from lfd import teach
+from lfd import sessions, teach
 from lfd.bus_flags import add_bus_flags
 from lfd.cli import manifest_specs
 from lfd.demo import DEMO_SESSION, Demo, DemoOptions
@@ -52,18 +52,18 @@ def test_check_session_names_an_unknown_table_and_field(tmp_path: Path) -> None:
     bad = tmp_path / "s.toml"
     bad.write_text("[sequncer]\nwait_demo_stored = false\n")
     with pytest.raises(cfg.ConfigError, match=r"unknown table \[sequncer\]"):
-        teach.check_session(bad, teach.SESSION_NODES)
+        sessions.check_session(bad, teach.SESSION_NODES)
     bad.write_text("[sequencer.segmenter]\ngrasp_distance = 0.1\n")
     with pytest.raises(cfg.ConfigError, match="'segmenter.grasp_distance'"):
-        teach.check_session(bad, teach.SESSION_NODES)
+        sessions.check_session(bad, teach.SESSION_NODES)
     bad.write_text("[recorder]\n")  # a node, but not one lfd teach runs
     with pytest.raises(cfg.ConfigError, match=r"unknown table \[recorder\]"):
-        teach.check_session(bad, teach.SESSION_NODES)
+        sessions.check_session(bad, teach.SESSION_NODES)
 
 
 def test_make_config_refuses_an_unknown_option() -> None:
     with pytest.raises(cfg.ConfigError, match="unknown field 'grasp_distance_m'"):
-        teach.make_config(teach.TEACH_SESSION, "sequencer", grasp_distance_m=0.1)
+        sessions.make_config(teach.TEACH_SESSION, "sequencer", grasp_distance_m=0.1)
 
 
 def test_teach_sequencer_runs_the_segmenter_defaults_and_waits_for_the_learner() -> None:
