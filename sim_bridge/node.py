@@ -82,8 +82,11 @@ class SimBridgeConfig(NodeConfig):
     state_rate_hz: float = 100.0  # robot/joint_states and robot/{arm}/endpoint (at most 100)
     clock_rate_hz: float = 100.0  # clock messages (at most 100)
     head_rate_hz: float = 15.0  # head RGB-D frames (0 disables the head camera)
-    head_width: int = 320  # head image width (px)
-    head_height: int = 240  # head image height (px)
+    # 480 x 360: a block 1.2 m away spans ~150 px; at 320 x 240 (~70 px) its yaw was off by
+    # over 2 degrees on 1 layout in 5 (40 eval layouts, seeds 100-139), enough to land A on
+    # B's stud tops (1 mm clearance). A Kinect v2 gives 512 x 424 depth.
+    head_width: int = 480  # head image width (px)
+    head_height: int = 360  # head image height (px)
     head_depth: bool = True  # publish the head depth image (32FC1, metres) with the RGB
     wrist_rate_hz: float = 5.0  # RGB frames of both wrist cameras (0 disables them)
     wrist_width: int = 160  # wrist image width (px)

@@ -2,8 +2,8 @@
 
 Per colour: threshold in HSV (OpenCV's 0-180 hue scale; several ranges per colour, because
 red wraps around hue 0), clean the mask with a morphological close (fills stud highlights)
-and optionally an open (drops speckles; off by default, because a block 1.2 m from a 320x240
-camera is only ~5 px wide), find the outer contours, keep the largest blob(s) above a
+and optionally an open (drops speckles; off by default, because a block 1.2 m from a 480x360
+camera is only ~8 px across its short side), find the outer contours, keep the largest blob(s) above a
 minimum area. For each blob:
 
 * centroid (contour moments) and area in pixels;

@@ -31,6 +31,7 @@ from tests.helpers import running, until  # noqa: E402
 
 RIGHT = list(baxter.arm_joint_names("right"))
 NEUTRAL = np.array([0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0])  # the scenes' home keyframe
+W, H = SimBridgeConfig.head_width, SimBridgeConfig.head_height  # the head camera's default size
 
 
 class Probe(Node):
@@ -139,9 +140,9 @@ async def test_bridge_moves_publishes_refuses_and_holds(bus) -> None:
         # Head camera: size, intrinsics (fovy 60 deg), encodings, a camera pose, sane depth.
         _, rgb = await asyncio.wait_for(probe.rgb.get(), 2)
         _, depth = await asyncio.wait_for(probe.depth.get(), 2)
-        want = cameras.intrinsics_from_fovy(60.0, 320, 240)
+        want = cameras.intrinsics_from_fovy(60.0, W, H)
         for frame in (rgb, depth):
-            assert (frame.width, frame.height) == (320, 240)
+            assert (frame.width, frame.height) == (W, H)
             assert (frame.fx, frame.fy, frame.cx, frame.cy) == pytest.approx(
                 (want.fx, want.fy, want.cx, want.cy))
             assert np.linalg.norm(frame.orientation) == pytest.approx(1.0)
@@ -154,9 +155,9 @@ async def test_bridge_moves_publishes_refuses_and_holds(bus) -> None:
         uv, z = cameras.project(np.array([block_a.position]), want, np.array(depth.position),
                                 np.array(depth.orientation))
         u, v = (int(round(c)) for c in uv[0])
-        img = np.frombuffer(rgb.data, np.uint8).reshape(240, 320, 3).astype(int)
+        img = np.frombuffer(rgb.data, np.uint8).reshape(H, W, 3).astype(int)
         assert img[v, u, 0] > img[v, u, 1] + 40 and img[v, u, 0] > img[v, u, 2] + 40, img[v, u]
-        d = np.frombuffer(depth.data, "<f4").reshape(240, 320)
+        d = np.frombuffer(depth.data, "<f4").reshape(H, W)
         assert -0.03 < float(d[v, u]) - float(z[0]) < 0.0, (d[v, u], z)
 
         # A streamed joint command moves the arm; joint states report it.
