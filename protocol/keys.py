@@ -58,6 +58,9 @@ SPECS: tuple[KeySpec, ...] = (
     KeySpec("demo_verdict", "learner/verdict", m.DemoVerdict, "event"),
     KeySpec("model", "learner/models/{skill}", m.SkillModel, "query"),
     KeySpec("trajectory", "learner/trajectory", m.Trajectory, "event"),
+    # The TP skill reproduced for a new layout; selector parameters grasp=x,y,z;place=x,y,z
+    # (hand positions, m, base frame) and optionally yaw=rad (services/learner/tp_skill.py).
+    KeySpec("reproduce", "learner/reproduce/{skill}", m.SkillReproduction, "query"),
     KeySpec("health", "health/{node}", m.Health, "status"),
     KeySpec("fault", "faults/{node}", m.Fault, "event"),
     KeySpec("alive", "alive/{node}", None, "status"),
@@ -167,6 +170,9 @@ class Keys:
 
     def model(self, skill: str) -> str:
         return self.build("model", skill=skill)
+
+    def reproduce(self, skill: str) -> str:
+        return self.build("reproduce", skill=skill)
 
     def health(self, node: str) -> str:
         return self.build("health", node=node)

@@ -241,10 +241,22 @@ class ObjectPose(msgspec.Struct, kw_only=True):
     orientation: list[float]  # w, x, y, z
 
 
+class ObstacleTruth(msgspec.Struct, kw_only=True):
+    """What touched the scene's obstacle since the simulator started (ground truth)."""
+
+    contact_samples: dict[str, int] = msgspec.field(default_factory=dict)  # samples (one every sample_s) in contact, per toucher: "robot" or a block's name
+    sample_s: float = 0.02  # s of sim time between samples
+    max_penetration: float = 0.0  # m, deepest contact
+    max_force: float = 0.0  # N, largest normal force of one contact
+    min_clearance: float | None = None  # m, nearest the gripper and the blocks came (None: not measured)
+
+
 class SimTruth(Message):
-    """Ground-truth object poses, for evaluation only (never for control)."""
+    """Ground-truth object poses, for evaluation only (never for control); in a scene with an
+    obstacle also what touched it (``obstacle``; None elsewhere)."""
 
     objects: list[ObjectPose] = msgspec.field(default_factory=list)
+    obstacle: ObstacleTruth | None = None
 
 
 # --------------------------------------------------------------------------- teaching and learning
@@ -362,8 +374,39 @@ class SkillModel(Message):
         self.covariances.expect((k, d, d), finite=True, name="covariances")
 
 
+class SkillRange(msgspec.Struct, kw_only=True):
+    """What the demonstrations covered: the spread (min, max over the demonstrations) of the
+    hand's displacement from the grasp (A) to the place (B), in the base frame. ``distance``
+    is the horizontal (xy) length, ``direction`` its angle from base +x towards +y (unwrapped
+    around the demonstrations' circular mean, so ``direction_min_rad`` may be below -pi),
+    ``height`` the change in z (place minus grasp)."""
+
+    n_demos: int
+    distance_min_m: float
+    distance_max_m: float
+    direction_min_rad: float
+    direction_max_rad: float
+    height_min_m: float
+    height_max_m: float
+
+    def __post_init__(self) -> None:
+        _finite("skill range", self.distance_min_m, self.distance_max_m, self.direction_min_rad,
+                self.direction_max_rad, self.height_min_m, self.height_max_m)
+        if self.n_demos < 1:
+            raise ValueError(f"skill range needs at least one demonstration, got {self.n_demos}")
+        for name, low, high in (("distance", self.distance_min_m, self.distance_max_m),
+                                ("direction", self.direction_min_rad, self.direction_max_rad),
+                                ("height", self.height_min_m, self.height_max_m)):
+            if low > high:
+                raise ValueError(f"skill range: {name} min {low} > max {high}")
+        if self.direction_max_rad - self.direction_min_rad >= 2 * math.pi:
+            raise ValueError("skill range: direction spread must be less than a full turn")
+
+
 class Trajectory(Message):
-    """A regenerated trajectory: times, mean joint positions and their covariances."""
+    """A regenerated trajectory: times, mean joint positions and their covariances. A TP
+    skill's hand path uses the same message with ``joint_names`` ``hand_x, hand_y, hand_z``
+    (metres, base frame)."""
 
     skill: str
     arm: str
@@ -371,6 +414,7 @@ class Trajectory(Message):
     times: NDArray  # (T,)
     means: NDArray  # (T, n)
     covariances: NDArray | None = None  # (T, n, n)
+    demo_range: SkillRange | None = None  # what the demonstrations covered (None: not known)
 
     def validate(self) -> None:
         self.times.expect((None,), finite=True, name="times")
@@ -378,6 +422,30 @@ class Trajectory(Message):
         self.means.expect((t, n), finite=True, name="means")
         if self.covariances is not None:
             self.covariances.expect((t, n, n), finite=True, name="covariances")
+
+
+# The joint_names of a Trajectory that is a hand path (m, base frame), not joint angles.
+HAND_PATH_NAMES: tuple[str, ...] = ("hand_x", "hand_y", "hand_z")
+
+
+class SkillReproduction(Message):
+    """The learner's answer to a reproduce query (``learner/reproduce/{skill}``): the TP
+    skill's hand path for the layout asked for, or why there is none (``ok`` False,
+    ``reason`` saying what was wrong with the request or the model). ``layout`` echoes the
+    request as understood: grasp_x..z, place_x..z (m) and yaw (rad)."""
+
+    skill: str
+    ok: bool
+    reason: str = ""
+    path: Trajectory | None = None  # hand path, joint_names hand_x, hand_y, hand_z
+    layout: dict[str, float] = msgspec.field(default_factory=dict)
+
+    def validate(self) -> None:
+        if self.ok and self.path is None:
+            raise ValueError("SkillReproduction with ok=True needs a path")
+        if not self.ok and (self.path is not None or not self.reason):
+            raise ValueError("SkillReproduction with ok=False carries no path and needs a reason")
+        _finite("layout", *self.layout.values())
 
 
 # --------------------------------------------------------------------------- task level
@@ -476,7 +544,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
     for cls in (
         SkeletonFrame, JointState, EndpointState, CameraFrame, ObjectDetections, JointCommand,
         GripperCommand, Fault, Clock, PuppetState, SimTruth, MappedJoints, SegmentEvent,
-        Demonstration, DemoVerdict, SkillModel, Trajectory, TaskCommand, TaskStatus,
-        ExecutorGoal, ExecutorResult, Health, NodeInfo,
+        Demonstration, DemoVerdict, SkillModel, Trajectory, SkillReproduction, TaskCommand,
+        TaskStatus, ExecutorGoal, ExecutorResult, Health, NodeInfo,
     )
 }

@@ -11,7 +11,10 @@ and numbers.
 
 This module: the robot interface, the outcomes, and :class:`ActionsBase` (ticking and the
 checks every tick makes, holding, streaming joint plans, joint moves and straight lines,
-fresh detections). One module per compound state of the task adds its actions: ``follow``,
+fresh detections). Every joint plan is checked against the world model (``world.py``: the
+table, the blocks, the obstacles perception sees) before its first command and refused
+with what it would touch (``path refused: ...``); only the guarded press, follow mode
+(its own table guard) and holds command without a plan. One module per compound state of the task adds its actions: ``follow``,
 ``pick`` (locate, approach, descend, grasp, lift), ``place`` (transport, align, release,
 retreat) and ``insert`` (the guarded press and its search); ``goals.Actions`` puts them
 together and runs goals. Settings: ``settings.ActionSettings``.
@@ -30,8 +33,8 @@ import numpy as np
 
 from protocol import kinematics
 from protocol.baxter import arm_joint_names
-from protocol.messages import EndpointState, ObjectDetection, Trajectory
-from services.executor import ik, motions
+from protocol.messages import EndpointState, ObjectDetection, SkillReproduction, Trajectory
+from services.executor import ik, motions, world
 from services.executor.safety import (
     SafeCommand,
     SafetyState,
@@ -68,8 +71,8 @@ class ActionFailed(Exception):
 @dataclass
 class ActionResult:
     """How a goal ended: ``cause`` says why it failed; ``path`` names the way an action with
-    two ways ran (transport: "learned", or "min_jerk" when it fell back) and ``path_reason``
-    why."""
+    several ways ran (transport: "learned", or "min_jerk" when it fell back, or
+    "over_the_top" when that was refused too) and ``path_reason`` why."""
 
     success: bool
     cause: str = ""
@@ -104,6 +107,10 @@ class RobotIO(ABC):
         # inline handler: Zenoh's thread while the loop sleeps). Follow mode commands from
         # there, so a fresh target goes out without waiting for a loop turn.
         self.state_hook: Callable[[], None] | None = None
+        # The pad gap (m) the gripper was last told to go to (None: "close", onto whatever
+        # is between the fingers): a plan that starts while the fingers still move is
+        # checked with them anywhere between the reading and this.
+        self.gripper_target: float | None = None
 
     # ---- raw I/O, provided by subclasses
     @abstractmethod
@@ -129,6 +136,22 @@ class RobotIO(ABC):
     @abstractmethod
     async def wait_state(self) -> None:
         """Return after the next joint state; raise RobotFault if none comes in time."""
+
+    async def reproduce_skill(self, skill: str, parameters: str,
+                              timeout_s: float) -> SkillReproduction | None:
+        """Ask the learner for ``skill`` reproduced for a layout (``learner/reproduce/{skill}``
+        with selector ``parameters``, services/executor/skill_plan.py); None when no answer
+        came within ``timeout_s`` s. This default has no learner to ask (None)."""
+        return None
+
+    def obstacles(self) -> tuple[float, list[ObjectDetection]] | None:
+        """Stamp (s) and every detection of an obstacle (a label in ``obstacle_sizes``) in
+        the latest detections. This default takes them from :meth:`detections` (one per
+        label); a subclass that sees every detection (the node) gives them all."""
+        d = self.detections()
+        if d is None:
+            return None
+        return d[0], [o for label, o in d[1].items() if label in self.settings.obstacle_sizes]
 
     @abstractmethod
     def write_joints(self, q: np.ndarray) -> None:
@@ -220,6 +243,7 @@ class RobotIO(ABC):
             raise ValueError(f"gripper command must be open, close or position, got {command!r}")
         if not (math.isfinite(opening) and 0.0 <= opening <= 0.1):
             raise ValueError(f"gripper opening must be in [0, 0.1] m, got {opening!r}")
+        self.gripper_target = {"open": world.GAP_RANGE[1], "close": None}.get(command, opening)
         self.write_gripper(command, self.settings.gripper_force_n, opening)
 
     # ---- derived measurements
@@ -295,6 +319,8 @@ class Memory:
     insert_xy: np.ndarray | None = None  # TCP xy chosen by align for the press
     place_xy: np.ndarray | None = None  # TCP xy transport aimed at (above B)
     a_in_hand: np.ndarray = field(default_factory=lambda: np.zeros(3))  # A - TCP, hand frame
+    # Obstacles as last seen (an arm in front of the camera hides them; they stay known).
+    obstacles: list[ObjectDetection] = field(default_factory=list)
 
 
 # --------------------------------------------------------------------------- the shared base
@@ -317,6 +343,9 @@ class ActionsBase:
         self.home_q = np.array(settings.home, dtype=float) if settings.home else rest
         # The way the running goal went where there are two (ActionResult.path, path_reason).
         self.path_taken = ("", "")
+        # Figures about that way (transport: the layout against the demonstrated range),
+        # added to the result's detail whether the goal succeeded or not.
+        self.path_detail: dict[str, float] = {}
 
     async def _tick(self, every_state: bool = False) -> None:
         """The next command time (or, with ``every_state``, the next joint state)."""
@@ -349,8 +378,15 @@ class ActionsBase:
             await self._tick()
             self.robot.hold()
 
-    async def _run_plan(self, times: np.ndarray, q: np.ndarray, *, settle: bool = True) -> None:
-        """Stream a joint plan at the command rate, then wait to arrive at its end."""
+    async def _run_plan(self, times: np.ndarray, q: np.ndarray, *, settle: bool = True,
+                        what: str = "joint plan", checked: bool = False) -> None:
+        """Stream a joint plan at the command rate, then wait to arrive at its end. Unless the
+        caller ``checked`` it already, the plan is checked against the world model first and
+        refused (ActionFailed, nothing sent) if it would touch anything."""
+        if not checked:
+            check = await self.check_path(q, times)
+            if not check.ok:
+                raise self.refusal(what, check)
         r = self.robot
         await self._tick()
         t0 = r.now()
@@ -380,14 +416,82 @@ class ActionsBase:
     def _joint_speed_fraction(self) -> float:
         return self.s.joint_speed_fraction * self.s.speed_scale
 
-    async def move_joints(self, q_goal: np.ndarray) -> float:
-        """Min-jerk joint move to ``q_goal``; returns its duration (s)."""
-        q0 = self.robot.q()
+    def min_jerk_plan(self, q0: np.ndarray, q_goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Times and joints of the min-jerk move ``q0`` -> ``q_goal`` (speed-limited, at
+        least min_move_s)."""
         duration = max(motions.min_jerk_duration(q0, q_goal, self._joint_speed_fraction()),
                        self.s.min_move_s)
-        times, q = motions.min_jerk(q0, q_goal, duration, self.robot.period)
-        await self._run_plan(times, q)
-        return duration
+        return motions.min_jerk(q0, q_goal, duration, self.robot.period)
+
+    async def move_joints(self, q_goal: np.ndarray, what: str = "joint move") -> float:
+        """Min-jerk joint move to ``q_goal`` (checked first); returns its duration (s)."""
+        times, q = self.min_jerk_plan(self.robot.q(), q_goal)
+        await self._run_plan(times, q, what=what)
+        return float(times[-1])
+
+    # ---- the world model (world.py): what every plan keeps clear of
+    def plan_world(self) -> world.World:
+        """The table, the blocks (A left out while held) and the obstacles, now: blocks as
+        located (else a fresh detection on the table), obstacles as last seen. A placed
+        block stays where it was located until the next locate or approach (the world
+        model does not follow it onto B)."""
+        s = self.s
+        boxes = [world.table_box(s.table_x, s.table_y, s.table_z)]
+        size = (s.block_length, s.block_width, s.block_height + s.stud_height)
+        fresh = self._fresh()
+        for label, known in ((A, self.memory.a), (B, self.memory.b)):
+            det = known if known is not None else fresh.get(label)
+            if (label == A and self.memory.holding) or det is None or (
+                    known is None and not self._on_table(det)):
+                continue
+            floor = self._block_z(det) - s.block_height / 2
+            boxes.append(world.standing_box(label, det.position[:2], det.yaw, size, floor))
+        for det in self._obstacles():
+            boxes.append(world.standing_box(det.label, det.position[:2], det.yaw,
+                                            s.obstacle_sizes[det.label], s.table_z))
+        return world.World(tuple(boxes))
+
+    def _obstacles(self) -> list[ObjectDetection]:
+        """The obstacles in fresh detections (remembered), else as last seen."""
+        d = self.robot.obstacles()
+        if d is not None and d[1] and self.robot.now() - d[0] <= self.s.detection_max_age_s:
+            self.memory.obstacles = list(d[1])
+        return self.memory.obstacles
+
+    def plan_body(self) -> world.Body:
+        """What moves with the arm: the fingers at their opening, the palm, and A if held."""
+        s, m = self.s, self.memory
+        held = None
+        if m.holding:
+            centre = np.array([0.0, 0.0, s.tcp_offset]) + m.a_in_hand
+            # A's long axis at yaw_in_hand from the hand's in the base frame; the hand z
+            # points down, which mirrors angles about it.
+            held = world.HeldBlock(tuple(centre), -m.yaw_in_hand,
+                                   (s.block_length, s.block_width, s.block_height),
+                                   s.stud_height)
+        gap, target = self.robot.opening(), self.robot.gripper_target
+        if not math.isfinite(gap):
+            return world.body(None, held)
+        return world.body((gap, gap) if target is None else (min(gap, target), max(gap, target)),
+                          held)
+
+    async def check_path(self, q: np.ndarray, times: np.ndarray | None = None
+                         ) -> world.PlanCheck:
+        """``q`` (T, 7) checked against the world model as it is now (world.check_plan)."""
+        s = self.s
+        try:
+            return await asyncio.to_thread(
+                world.check_plan, s.arm, q, self.plan_world(), self.plan_body(),
+                margin=s.plan_margin, tcp_offset=s.tcp_offset, times=times,
+                contact_zone=s.plan_contact_zone, contact_depth=s.plan_contact_depth)
+        except ValueError as err:  # a planner's bug (NaN, wrong shape): never streamed
+            raise ActionFailed(f"path refused: invalid plan: {err}") from None
+
+    def refusal(self, what: str, check: world.PlanCheck) -> ActionFailed:
+        """The failure for a plan the check refused (logged: a refusal is never silent)."""
+        self.log(f"{what} refused: {check.reason}")
+        return ActionFailed(f"path refused: {what}: {check.reason}",
+                            {"min_clearance_mm": check.min_clearance_mm})
 
     def _solve(self, tcp: np.ndarray, yaw: float, seed: np.ndarray | None = None) -> np.ndarray:
         hand = np.asarray(tcp, dtype=float) + np.array([0.0, 0.0, self.s.tcp_offset])
@@ -399,8 +503,10 @@ class ActionsBase:
                                 "z": round(float(tcp[2]), 4)})
         return res.q
 
-    async def line_to(self, tcp_to: np.ndarray, yaw: float, speed: float) -> float:
-        """Straight TCP line from where it is now, gripper down at ``yaw``; returns duration."""
+    async def line_to(self, tcp_to: np.ndarray, yaw: float, speed: float,
+                      what: str = "straight line") -> float:
+        """Straight TCP line from where it is now, gripper down at ``yaw`` (checked first);
+        returns its duration."""
         r = self.robot
         q0 = r.q()
         p0 = r.tcp(q0)
@@ -411,10 +517,14 @@ class ActionsBase:
         if not plan.ok:
             raise ActionFailed(plan.reason if plan.reason.startswith("unreachable")
                                else f"unreachable: {plan.reason}")
+        # Checked before anything moves, the turn to its start included.
+        check = await self.check_path(plan.q, plan.times)
+        if not check.ok:
+            raise self.refusal(what, check)
         # The line's first point may differ from the arm (a yaw change): go there first.
         if np.abs(plan.q[0] - r.q()).max() > PREMOVE_TOL:
-            await self.move_joints(plan.q[0])
-        await self._run_plan(plan.times, plan.q)
+            await self.move_joints(plan.q[0], what=f"turn before the {what}")
+        await self._run_plan(plan.times, plan.q, checked=True)
         return float(plan.times[-1])
 
     def _fresh(self, since: float | None = None) -> dict[str, ObjectDetection]:

@@ -41,6 +41,7 @@ class Actions(FollowActions, PickActions, PlaceActions, InsertActions):
         t0 = r.now()
         r.peak_press = 0.0
         self.path_taken = ("", "")
+        self.path_detail = {}
         wall0 = time.monotonic()
         try:
             while True:  # a fresh joint state before anything moves
@@ -73,7 +74,7 @@ class Actions(FollowActions, PickActions, PlaceActions, InsertActions):
         except asyncio.CancelledError:
             r.hold()
             raise
-        detail = dict(detail)
+        detail = {**self.path_detail, **detail}
         detail.setdefault("duration_s", round(r.now() - t0, 4))
         detail.setdefault("wall_s", round(time.monotonic() - wall0, 4))
         detail.setdefault("peak_force_n", round(r.peak_press, 3))

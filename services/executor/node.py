@@ -38,6 +38,7 @@ from protocol.messages import (
     MappedJoints,
     ObjectDetection,
     ObjectDetections,
+    SkillReproduction,
     Trajectory,
 )
 from services.executor.actions import ActionResult, RobotFault, RobotIO
@@ -82,6 +83,9 @@ class BusRobot(RobotIO):
         self._index: tuple[list[str], np.ndarray | None] = ([], None)
         self.ep: EndpointState | None = None
         self.objects: tuple[float, dict[str, ObjectDetection]] | None = None
+        # Every obstacle in the latest detections (several may share a label), for the
+        # world model every plan is checked against (world.py).
+        self.obstacle_objects: tuple[float, list[ObjectDetection]] | None = None
         self.traj: Trajectory | None = None
         self._wall = time.monotonic()
         self.max_state_gap_s = 0.0  # longest wall-clock gap between joint states (diagnostics)
@@ -127,8 +131,17 @@ class BusRobot(RobotIO):
     def detections(self) -> tuple[float, dict[str, ObjectDetection]] | None:
         return self.objects
 
+    def obstacles(self) -> tuple[float, list[ObjectDetection]] | None:
+        return self.obstacle_objects
+
     def trajectory(self) -> Trajectory | None:
         return self.traj
+
+    async def reproduce_skill(self, skill: str, parameters: str,
+                              timeout_s: float) -> SkillReproduction | None:
+        replies = await self.node.query(f"{self.node.keys.reproduce(skill)}?{parameters}",
+                                        timeout=timeout_s)
+        return next((m for _, m in replies if isinstance(m, SkillReproduction)), None)
 
     async def wait_state(self) -> None:
         deadline = time.monotonic() + self.settings.state_timeout_s
@@ -169,7 +182,8 @@ class ExecutorNode(Node):
 
     kind = "executor"
     Config = ExecutorConfig
-    inputs = ("executor_goal", "mapped", "trajectory", "joint_states", "endpoint", "objects")
+    inputs = ("executor_goal", "mapped", "trajectory", "joint_states", "endpoint", "objects",
+              "reproduce")
     outputs = ("cmd_joints", "cmd_gripper", "executor_result", "fault")
     config: ExecutorConfig
 
@@ -224,7 +238,11 @@ class ExecutorNode(Node):
             best = by_label.get(det.label)
             if best is None or det.confidence > best.confidence:
                 by_label[det.label] = det
-        self.robot.objects = (msg.header.stamp_ns * 1e-9, by_label)
+        stamp = msg.header.stamp_ns * 1e-9
+        self.robot.objects = (stamp, by_label)
+        # Obstacles: all of them (the world model keeps every one clear, not the likeliest).
+        sizes = self.config.obstacle_sizes
+        self.robot.obstacle_objects = (stamp, [d for d in msg.objects if d.label in sizes])
 
     def on_mapped(self, key: str, msg: MappedJoints) -> None:
         if not msg.ok or msg.arm != self.config.arm:

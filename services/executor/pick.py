@@ -29,6 +29,8 @@ class PickActions(ActionsBase):
                 raise ActionFailed(f"object not found: {label} not on the table",
                                    {"z": round(objs[label].position[2], 4)})
         m = self.memory
+        m.obstacles = []
+        self._obstacles()  # this layout's obstacles, remembered from these fresh detections
         (m.a, m.b), frames = await self._averaged((A, B), objs)
         m.holding = False
         m.insert_xy = m.place_xy = None
@@ -111,10 +113,10 @@ class PickActions(ActionsBase):
             r.gripper("open")
             up = r.tcp()
             up[2] = above[2]
-            await self.line_to(up, r.hand_yaw(), self.s.line_speed)
+            await self.line_to(up, r.hand_yaw(), self.s.line_speed, what="rise off the block")
         r.gripper("open")
         self.memory.holding = False
-        duration = await self.move_joints(q_goal)
+        duration = await self.move_joints(q_goal, what="approach")
         err = float(np.linalg.norm(r.tcp() - above))
         return {"move_s": round(duration, 3), "tcp_error_mm": mm(err), "yaw": yaw}
 
@@ -124,7 +126,7 @@ class PickActions(ActionsBase):
         a = self.memory.a or self._refresh(A)
         target = self._grasp_tcp(a)
         yaw = ik.symmetric_yaw(a.yaw, r.hand_yaw())
-        duration = await self.line_to(target, yaw, self.s.descend_speed)
+        duration = await self.line_to(target, yaw, self.s.descend_speed, what="descent")
         err = float(np.linalg.norm(r.tcp() - target))
         return {"move_s": round(duration, 3), "tcp_error_mm": mm(err)}
 
@@ -168,7 +170,7 @@ class PickActions(ActionsBase):
         r = self.robot
         target = r.tcp()
         target[2] += params.get("height", self.s.lift_height)
-        duration = await self.line_to(target, r.hand_yaw(), self.s.line_speed)
+        duration = await self.line_to(target, r.hand_yaw(), self.s.line_speed, what="lift")
         opening = self._check_holding("during lift")
         return {"move_s": round(duration, 3), "opening_mm": mm(opening)}
 

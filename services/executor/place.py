@@ -11,14 +11,20 @@ import numpy as np
 
 from protocol import kinematics
 from protocol.messages import ObjectDetection, Trajectory
-from services.executor import ik, motions
+from services.executor import ik, motions, skill_plan, world
 from services.executor.actions import PREMOVE_TOL, A, ActionFailed, ActionsBase, B, mm
 
 # The transport paths (ActionResult.path) and the reasons given for them (path_reason).
 LEARNED, MIN_JERK = "learned", "min_jerk"
-LEARNED_REASON = "learned trajectory received"  # plus the planner's note when it slowed it
+LEARNED_REASON = "learned (joint): trajectory received"  # plus the planner's note when it slowed it
+TP_REASON = "learned (tp): hand path reproduced for this layout"  # plus the planner's note
+TP_UNAVAILABLE = "tp skill unavailable"  # plus why; the joint skill runs instead
+OUT_OF_RANGE = "out of the demonstrated range"  # plus what lies outside it, and by how much
 NO_TRAJECTORY = "no learned trajectory received"
-REFUSED = "learned trajectory refused"  # plus the planner's reason
+BASELINE_REASON = "min-jerk baseline (transport = min_jerk): the learned skill not used"
+REFUSED = "learned trajectory refused"  # plus the planner's or the world check's reason
+OVER_THE_TOP = "over_the_top"  # both refused: up, across and down (transport's last resort)
+MIN_JERK_REFUSED = "min-jerk move refused"  # plus the world check's reason
 
 
 class PlaceActions(ActionsBase):
@@ -37,8 +43,12 @@ class PlaceActions(ActionsBase):
     async def transport(self, params: dict[str, float]) -> dict[str, float]:
         """Carry A above B: the learned trajectory retargeted from the actual post-grasp joints
         to the IK solution above B, or a min-jerk joint move when there is none to use (none
-        received, one without this arm's joints, or one the planner refused). The result's
-        ``path`` says which ran ("learned" or "min_jerk") and ``path_reason`` why."""
+        received, one without this arm's joints, or one the planner or the world check
+        refused), or, when that would touch something too, a path over the top. Each is
+        checked against the world model before it runs. The result's ``path`` says which ran
+        ("learned", "min_jerk" or "over_the_top") and ``path_reason`` why; the detail has the
+        path's ``min_clearance_mm`` and what was refused (``learned_refused``,
+        ``min_jerk_refused`` and their clearances)."""
         r = self.robot
         # B as located, before the arm came into the camera's view (it may hide part of B).
         b = self.memory.b or self._refresh(B)
@@ -51,46 +61,212 @@ class PlaceActions(ActionsBase):
         q_goal = self._solve(goal_tcp, yaw, seed=q_now)
         detail: dict[str, float] = {"used_learned_trajectory": 0.0}
         traj = r.trajectory()
-        plan, why = await self._learned_plan(traj, q_now, q_goal, yaw)
-        if plan is not None and traj is not None:
-            self.path_taken = (LEARNED, why)
-            detail["used_learned_trajectory"] = 1.0
-            learned_s = float(traj.times.numpy()[-1] - traj.times.numpy()[0])
-            detail["learned_s"] = round(learned_s, 3)
-            # Plans are sampled by time; the learned one starts at the grasp configuration.
-            if np.abs(plan.q[0] - r.q()).max() > PREMOVE_TOL:
-                await self.move_joints(plan.q[0])
-            await self._run_plan(plan.times, plan.q)
-            detail["move_s"] = round(float(plan.times[-1]), 3)
-            # Lowest point of A on the way, over B's stud tops (a path that sags is reported).
-            z_min = float((kinematics.fk_hand(self.s.arm, plan.q)[:, 2, 3]).min()) - self.s.tcp_offset
-            detail["min_tcp_z"] = round(z_min, 4)
+        chosen: tuple[str, str, np.ndarray, np.ndarray, world.PlanCheck] | None = None
+        if self.s.transport == MIN_JERK:
+            chosen = await self._baseline(q_now, q_goal, detail)
+            plan = None
         else:
-            self.path_taken = (MIN_JERK, why)
-            self.log(f"transport: {why}; a min-jerk joint move instead")
+            plan, why = await self._learned_plan(traj, q_now, q_goal, yaw)
+        if plan is not None and traj is not None:
+            check = await self.check_path(plan.q, plan.times)
+            if check.ok:
+                chosen = (LEARNED, why, plan.times, plan.q, check)
+                detail["used_learned_trajectory"] = 1.0
+                learned_s = float(traj.times.numpy()[-1] - traj.times.numpy()[0])
+                detail["learned_s"] = round(learned_s, 3)
+            else:
+                # (logged with the fallback that replaces it: _transport_fallback)
+                why = f"{REFUSED}: {check.reason}; the refused plan: {why}"
+                detail["learned_clearance_mm"] = check.min_clearance_mm
+        if chosen is None:
             if why.startswith(REFUSED):
                 detail["learned_refused"] = 1.0
-            detail["move_s"] = round(await self.move_joints(q_goal), 3)
+            chosen = await self._transport_fallback(why, q_now, q_goal, goal_tcp, yaw, detail)
+        path, why, times, q, check = chosen
+        self.path_taken = (path, why)
+        detail["min_clearance_mm"] = check.min_clearance_mm
+        # Plans are sampled by time; the learned one starts at the grasp configuration.
+        if np.abs(q[0] - r.q()).max() > PREMOVE_TOL:
+            await self.move_joints(q[0], what="move to the transport's start")
+        await self._run_plan(times, q, checked=True)
+        detail["move_s"] = round(float(times[-1]), 3)
+        tcp = kinematics.fk_hand(self.s.arm, q)[:, :3, 3]  # the hand; the TCP is a shift of it
+        detail["path_length_mm"] = mm(float(np.linalg.norm(np.diff(tcp, axis=0), axis=1).sum()))
+        if path == LEARNED:
+            # Lowest point of A on the way, over B's stud tops (a path that sags is reported).
+            z_min = float((kinematics.fk_hand(self.s.arm, q)[:, 2, 3]).min()) - self.s.tcp_offset
+            detail["min_tcp_z"] = round(z_min, 4)
         self._check_holding("during transport")
         detail["tcp_error_mm"] = mm(float(np.linalg.norm(r.tcp() - goal_tcp)))
         return detail
 
+    async def _baseline(self, q_now: np.ndarray, q_goal: np.ndarray, detail: dict[str, float]
+                        ) -> tuple[str, str, np.ndarray, np.ndarray, world.PlanCheck]:
+        """``transport = "min_jerk"``: the eval's baseline, a min-jerk joint move whatever was
+        learned. Its world check is reported (reason, ``min_clearance_mm``,
+        ``baseline_would_touch``) but not enforced: the baseline measures what a carry
+        without the demonstration would hit."""
+        times, q = self.min_jerk_plan(q_now, q_goal)
+        check = await self.check_path(q, times)
+        why = BASELINE_REASON
+        if not check.ok:
+            why += f"; the world check would refuse it (not enforced): {check.reason}"
+            detail["baseline_would_touch"] = 1.0
+        self.log(f"transport: {why}")
+        return MIN_JERK, why, times, q, check
+
+    async def _transport_fallback(
+            self, why: str, q_now: np.ndarray, q_goal: np.ndarray, goal_tcp: np.ndarray,
+            yaw: float, detail: dict[str, float],
+    ) -> tuple[str, str, np.ndarray, np.ndarray, world.PlanCheck]:
+        """The carry when the learned one is not used (``why``): a min-jerk joint move, else
+        over the top; each checked, each refusal logged and added to the reason and
+        ``detail``. Raises ActionFailed when neither is clear."""
+        times, q = self.min_jerk_plan(q_now, q_goal)
+        check = await self.check_path(q, times)
+        if check.ok:
+            self.log(f"transport: {why}; a min-jerk joint move instead")
+            return MIN_JERK, why, times, q, check
+        why = f"{why}; {MIN_JERK_REFUSED}: {check.reason}"
+        detail["min_jerk_refused"] = 1.0
+        detail["min_jerk_clearance_mm"] = check.min_clearance_mm
+        z, over = await self._over_the_top(q_now, goal_tcp, yaw)
+        detail["over_the_top_z"] = round(z, 4)
+        if isinstance(over, str):
+            self.log(f"transport: {why}; over the top unreachable: {over}")
+            raise ActionFailed(f"transport refused: {why}; over the top unreachable: {over}",
+                               detail)
+        times, q = over
+        check = await self.check_path(q, times)
+        if not check.ok:
+            self.log(f"transport: {why}; over the top refused too: {check.reason}")
+            detail["over_the_top_clearance_mm"] = check.min_clearance_mm
+            raise ActionFailed(f"transport refused: {why}; over the top refused: "
+                               f"{check.reason}", detail)
+        lift = f"{z - self.s.table_z:.3f} m above the table"
+        self.log(f"transport: {why}; over the top ({lift}) instead")
+        return OVER_THE_TOP, f"{why}; over the top ({lift})", times, q, check
+
+    async def _over_the_top(self, q_now: np.ndarray, goal_tcp: np.ndarray, yaw: float
+                            ) -> tuple[float, tuple[np.ndarray, np.ndarray] | str]:
+        """Straight up to the TCP height ``z`` at which the lowest point of the gripper (or
+        held block) is over_top_clearance above every box, across above the goal (turning
+        to ``yaw`` first), and down onto it: ``z`` and the plan's times and joints, or why
+        it cannot be planned."""
+        r, s = self.robot, self.s
+        top = self.plan_world().highest_top()
+        z = max(top + s.over_top_clearance + self.plan_body().reach_below(s.tcp_offset),
+                float(r.tcp(q_now)[2]), float(goal_tcp[2]))
+        start = r.tcp(q_now)
+        corners = [start, np.array([start[0], start[1], z]), np.array([goal_tcp[0], goal_tcp[1], z]),
+                   np.asarray(goal_tcp, dtype=float)]
+        yaws = [r.hand_yaw(q_now), yaw, yaw]
+        off = np.array([0.0, 0.0, s.tcp_offset])
+        pieces: list[tuple[np.ndarray, np.ndarray]] = []
+        q_at = q_now
+        for p0, p1, line_yaw in zip(corners[:-1], corners[1:], yaws, strict=True):
+            line = await asyncio.to_thread(
+                motions.cartesian_line, s.arm, q_at, p0 + off, p1 + off, line_yaw,
+                s.line_speed, r.period, speed_fraction=self._joint_speed_fraction())
+            if not line.ok:
+                return z, line.reason
+            if np.abs(line.q[0] - q_at).max() > PREMOVE_TOL:  # the turn to the new yaw
+                pieces.append(self.min_jerk_plan(q_at, line.q[0]))
+            pieces.append((line.times, line.q))
+            q_at = line.q[-1]
+        times, q = [], []
+        t0 = 0.0
+        for t, qq in pieces:  # each piece starts and ends at rest: run them back to back
+            times.append(t + t0)
+            q.append(qq)
+            t0 += float(t[-1]) + r.period
+        return z, (np.concatenate(times), np.concatenate(q))
+
     async def _learned_plan(self, traj: Trajectory | None, q_now: np.ndarray,
                             q_goal: np.ndarray, yaw: float) -> tuple[motions.Plan | None, str]:
-        """The carry planned from the learned trajectory and why it is used, or None and
-        why not."""
+        """The carry planned from the learned skill and why it is used (the reason names the
+        skill: "learned (tp)" or "learned (joint)"), or None and why not.
+
+        The layout (the hand at the grasp -> the hand goal above B) is checked first against
+        the range the demonstrations covered: outside it, the reason, the log and the
+        detail (``out_of_range``) say so, and with ``out_of_range = "refuse"`` the transport
+        fails before anything moves. With ``skill_kind = "tp"`` the learner's hand path for
+        this layout is asked for and turned into joints (skill_plan.tp_plan); when that
+        fails the joint skill runs instead, and the reason says why."""
         if traj is None:
             return None, NO_TRAJECTORY
+        grasp, place = self._layout_hands(q_now, q_goal)
+        notes = self._range_notes(traj, grasp, place)
+        if self.s.skill_kind == "tp":
+            tp, why = await self._tp_plan(traj.skill, grasp, place, q_now, q_goal, yaw)
+            if tp is not None:
+                return tp, TP_REASON + (f"; {why}" if why else "") + notes
+            self.log(f"transport: {TP_UNAVAILABLE}: {why}; joint skill instead")
+            notes = f"; {TP_UNAVAILABLE}: {why}; joint skill instead{notes}"
         learned, missing = self._arm4(traj)
         if learned is None:
-            return None, missing
+            return None, missing + notes
         times = traj.times.numpy().astype(float)
         plan = await asyncio.to_thread(
             motions.transport_plan, self.s.arm, learned, times, q_now, q_goal, yaw,
             speed_fraction=self._joint_speed_fraction())
         if not plan.ok:
-            return None, f"{REFUSED}: {plan.reason}"
-        return plan, LEARNED_REASON + (f"; {plan.reason}" if plan.reason else "")
+            return None, f"{REFUSED}: {plan.reason}{notes}"
+        return plan, LEARNED_REASON + (f"; {plan.reason}" if plan.reason else "") + notes
+
+    def _layout_hands(self, q_now: np.ndarray, q_goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The layout as the demonstrations saw it: the hand at the grasp (over A as located,
+        at the grasp height; without A, below the hand by lift_height) and the hand goal
+        above B, base frame."""
+        s, a = self.s, self.memory.a
+        hand = kinematics.fk_hand(s.arm, np.stack([q_now, q_goal]))[:, :3, 3]
+        grasp = hand[0] - np.array([0.0, 0.0, s.lift_height])
+        if a is not None:
+            grasp = np.array([a.position[0], a.position[1],
+                              self._block_z(a) + s.grasp_offset_z + s.tcp_offset])
+        return grasp, hand[1]
+
+    def _range_notes(self, traj: Trajectory, grasp: np.ndarray, place: np.ndarray) -> str:
+        """The layout against the trajectory's demonstrated range: figures into the result's
+        detail, "" when inside (or no range known), else the reason's note; raises
+        ActionFailed (nothing moved) when out of range and told to refuse."""
+        if traj.demo_range is None:
+            return ""
+        check = skill_plan.check_range(traj.demo_range, grasp, place, self.s.range_margin_m,
+                                       math.radians(self.s.range_margin_deg))
+        self.path_detail.update(check.figures)
+        if check.inside:
+            return ""
+        if self.s.out_of_range == "refuse":
+            self.log(f"transport refused: {OUT_OF_RANGE}: {check.reason}")
+            raise ActionFailed(f"transport refused: {OUT_OF_RANGE}: {check.reason}",
+                               dict(check.figures))
+        self.log(f"transport: {OUT_OF_RANGE}: {check.reason}; proceeding")
+        return f"; {OUT_OF_RANGE}: {check.reason}"
+
+    async def _tp_plan(self, skill: str, grasp: np.ndarray, place: np.ndarray,
+                       q_now: np.ndarray, q_goal: np.ndarray,
+                       yaw: float) -> tuple[motions.Plan | None, str]:
+        """The carry along the learner's TP hand path for this layout (the query waits up to
+        skill_query_timeout_s, the arm holding its last command meanwhile, as it does while
+        any plan is computed), or None and why not."""
+        d = place[:2] - grasp[:2]
+        if float(np.hypot(*d)) < 1e-3:
+            return None, "grasp and place are within 1 mm in xy: no direction for the frames"
+        direction = math.atan2(float(d[1]), float(d[0]))
+        timeout = self.s.skill_query_timeout_s
+        reply = await self.robot.reproduce_skill(
+            skill, skill_plan.layout_parameters(grasp, place, direction), timeout)
+        path = skill_plan.reply_path(reply, self.s.arm)
+        if isinstance(path, str):
+            if reply is None:
+                return None, (f"no reply from the learner to the reproduce query of skill "
+                              f"{skill!r} within {timeout:g} s")
+            return None, path
+        plan = await asyncio.to_thread(
+            skill_plan.tp_plan, self.s.arm, path[0], path[1], q_now, q_goal, yaw,
+            speed_fraction=self._joint_speed_fraction())
+        return (plan, plan.reason) if plan.ok else (None, plan.reason)
 
     def _arm4(self, traj: Trajectory) -> tuple[np.ndarray | None, str]:
         """The learned S0, S1, E0, E1 of this arm (T, 4), or None and what is missing."""
@@ -199,4 +375,6 @@ class PlaceActions(ActionsBase):
         return {"move_s": round(duration, 3)}
 
 
-__all__ = ["LEARNED", "LEARNED_REASON", "MIN_JERK", "NO_TRAJECTORY", "PlaceActions", "REFUSED"]
+__all__ = ["BASELINE_REASON", "LEARNED", "LEARNED_REASON", "MIN_JERK", "MIN_JERK_REFUSED",
+           "NO_TRAJECTORY", "OUT_OF_RANGE", "OVER_THE_TOP", "PlaceActions", "REFUSED", "TP_REASON",
+           "TP_UNAVAILABLE"]

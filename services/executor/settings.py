@@ -37,6 +37,8 @@ class ActionSettings:
     follow_near_table_fraction: float = 0.5  # follow: fraction of the speed limit while the last command was within 15 cm of the table keep-out (the arm lags less, and touches softer)
     follow_table_clearance: float = 0.05  # follow: the gripper and wrist keep this far from the table top, above and beside it (m); < 0 turns the guard off
     block_height: float = 0.025  # brick body height without studs (m)
+    block_length: float = 0.06  # brick length along its detected yaw (m): the world model's block boxes
+    block_width: float = 0.03  # brick width across its yaw (m)
     stud_height: float = 0.006  # stud height on top of a brick (m)
     tcp_offset: float = 0.055  # tool point along the hand z axis (m)
     trust_table_height: bool = True  # block z from the table height (depth is noisier)
@@ -74,6 +76,18 @@ class ActionSettings:
     locate_average_s: float = 1.0  # s of detections averaged for each block (per-frame noise ~0.5 mm, ~1 deg); 0: the newest only
     hold_dwell_s: float = 0.5  # s a "hold" goal holds before reporting (params duration_s)
     home: list[float] = field(default_factory=list)  # home joints (7); empty = neutral down
+    # Transport's learned skill and the range it covers (services/executor/skill_plan.py).
+    transport: str = "learned"  # learned: the learned skill (falling back as transport() says); min_jerk: the baseline of `lfd eval --transport min-jerk`, a min-jerk joint move whatever was learned, its world check reported in the result but NOT enforced (to measure what a carry without the demonstration would hit; never for a real cell)
+    skill_kind: str = "joint"  # transport's learned skill: joint (the learned S0-E1, retargeted) or tp (the learner's task-parameterised hand path for this layout, asked for on learner/reproduce/{skill}; the joint skill when that fails, said in the result)
+    skill_query_timeout_s: float = 2.0  # tp: wall s to wait for the learner's reproduction
+    range_margin_m: float = 0.05  # a layout whose grasp-place distance or height change is this far (m) outside the demonstrated spread is out of range
+    range_margin_deg: float = 20.0  # ... or whose direction is this far (deg) outside the demonstrated spread
+    out_of_range: str = "proceed"  # a layout out of the demonstrated range: proceed (said in the result) or refuse (transport fails before moving)
+    plan_margin: float = 0.01  # m every planned path (transport, approach, lines, joint moves) keeps between the gripper, held block, wrist and forearm and the table, blocks and obstacles before its first command; closer is refused (world.py)
+    plan_contact_zone: float = 0.05  # m of tool-point travel from a path's start (end) within which an object it starts (ends) touching is not checked until the path is clear of it (from when it last was): the descent onto A, the lift off the table, the align and press onto B, the retreat (world.py)
+    plan_contact_depth: float = 0.01  # m a path may reach into an object it starts or ends touching (a brick part way onto B's studs, detection noise); deeper is refused
+    obstacle_sizes: dict[str, list[float]] = field(default_factory=lambda: {"obstacle": [0.16, 0.03, 0.14]})  # detection label -> [length along its yaw, width, height] (m) of a box standing on the table that planned paths keep clear of
+    over_top_clearance: float = 0.05  # m transport's last resort (learned and min-jerk refused) lifts the lowest point of the gripper or held block above the highest block or obstacle before crossing
 
     def __post_init__(self) -> None:
         if self.arm not in ARMS:
@@ -84,7 +98,8 @@ class ActionSettings:
             raise ValueError("follow_keepalive_s must be in [0, 0.04] s (with 100 Hz joint states "
                              "the robot then hears at least every 50 ms: it needs >= 20 Hz)")
         positive = (
-            "max_step", "deadman_s", "state_timeout_s", "block_height", "tcp_offset",
+            "max_step", "deadman_s", "state_timeout_s", "block_height", "block_length",
+            "block_width", "tcp_offset",
             "approach_height", "line_speed", "descend_speed", "fine_speed", "min_move_s",
             "settle_tolerance", "settle_timeout_s", "gripper_force_n", "grasp_close_s",
             "grasp_settle_s", "lift_height", "place_clearance", "pre_insert_gap",
@@ -125,6 +140,27 @@ class ActionSettings:
             raise ValueError("align_iterations must be >= 1")
         if self.approach_height <= self.block_height + self.stud_height:
             raise ValueError("approach_height must clear a block")
+        for name in ("plan_margin", "plan_contact_zone", "plan_contact_depth"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0 (m)")
+        if not (math.isfinite(self.over_top_clearance)
+                and self.over_top_clearance > self.plan_margin):
+            raise ValueError("over_top_clearance must be finite and > plan_margin (m)")
+        for label, size in self.obstacle_sizes.items():
+            if len(size) != 3 or not all(math.isfinite(v) and v > 0 for v in size):
+                raise ValueError(f"obstacle_sizes[{label!r}] must be [length, width, height], "
+                                 f"three finite numbers > 0 (m), got {size!r}")
+        if self.transport not in ("learned", "min_jerk"):
+            raise ValueError(f"transport must be learned or min_jerk, got {self.transport!r}")
+        if self.skill_kind not in ("joint", "tp"):
+            raise ValueError(f"skill_kind must be joint or tp, got {self.skill_kind!r}")
+        if self.out_of_range not in ("proceed", "refuse"):
+            raise ValueError(f"out_of_range must be proceed or refuse, got {self.out_of_range!r}")
+        if not (math.isfinite(self.skill_query_timeout_s) and self.skill_query_timeout_s > 0):
+            raise ValueError("skill_query_timeout_s must be a finite number > 0 (s)")
+        for name in ("range_margin_m", "range_margin_deg"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0")
         if self.home and (len(self.home) != 7 or not all(math.isfinite(v) for v in self.home)):
             raise ValueError("home must be empty or 7 finite joint angles")
 

@@ -5,8 +5,11 @@ Inputs: ``teach/mapped/{arm}`` (every frame, FIFO), ``task/segment`` (start/end/
 ``task/cmd`` (``learn``). Outputs: ``learner/demos/{id}`` and ``learner/models/{skill}``
 (a put when something new is stored, and queryables over the store), ``learner/verdict``
 (each demonstration's verdict when it arrives: accepted, or refused with the reasons),
-``learner/trajectory`` (the GMR mean and covariance, in seconds) and ``faults/{name}`` (what
-was refused, and why).
+``learner/trajectory`` (the GMR mean and covariance, in seconds, and the range of layouts
+the demonstrations covered) and ``faults/{name}`` (what was refused, and why). With
+``skill_kind = "tp"`` a `learn` also fits a task-parameterised GMM of the hand path
+(:mod:`services.learner.tp_service`), reproduced for a new layout on request
+(``learner/reproduce/{skill}``, a query).
 
 A demonstration the robot cannot reproduce safely (joints held at their limits, the gripper in
 the table, joints faster than Baxter can move: :mod:`services.learner.feasibility`, thresholds
@@ -50,13 +53,14 @@ from protocol.messages import (
     TaskCommand,
     Trajectory,
 )
-from services.learner import metrics
+from services.learner import metrics, tp_skill
 from services.learner.feasibility import FeasibilityConfig, Verdict, check_demonstration
 from services.learner.gmm import DEFAULT_STATES, GMMParams, fit_gmm
 from services.learner.gmr import GMR, to_trajectory
 from services.learner.resample import DEFAULT_POINTS, DemoArrays, DemoError, stack, validate
 from services.learner.select_states import MAX_STATES, Criterion, select_states
 from services.learner.store import DemoStore, StoreError, validate_id
+from services.learner.tp_service import TPSkills, hand_paths
 from services.runtime import Node, NodeConfig
 from services.runtime.clock import stamp_order
 
@@ -64,6 +68,7 @@ from services.runtime.clock import stamp_order
 # while teaching, so modelling them would only add flat, degenerate dimensions.
 DEFAULT_JOINTS: tuple[str, ...] = ("s0", "s1", "e0", "e1")
 CRITERIA: tuple[str, ...] = ("bic", "tradeoff")
+SKILL_KINDS: tuple[str, ...] = ("joint", "tp")
 # A stamp this far behind the newest frame is a clock restart (a replay looping), not jitter.
 
 
@@ -72,6 +77,7 @@ class LearnerConfig(NodeConfig):
     data_dir: str = "./lfd-data"  # store directory (demos/, models/), written atomically
     arm: str = "right"  # arm whose teach/mapped/{arm} targets are recorded
     skill: str = "assembly"  # skill name given to the demonstrations recorded here
+    skill_kind: str = "joint"  # joint: the thesis's joint-space GMM only; tp: also a task-parameterised GMM of the hand path (grasp and place frames), served on learner/reproduce/{skill}
     joints: list[str] = field(default_factory=lambda: list(DEFAULT_JOINTS))  # modelled joints (s0..w2 or full names); default s0,s1,e0,e1
     n_states: int = DEFAULT_STATES  # GMM states (thesis: 5)
     auto_states: bool = False  # choose the number of states in 1..max_states instead
@@ -102,6 +108,14 @@ class LearnerConfig(NodeConfig):
         self.joint_names()  # raises ValueError naming the bad joint
         if self.n_states < 1 or self.max_states < 1:
             raise ValueError("n_states and max_states must be at least 1")
+        if self.skill_kind not in SKILL_KINDS:
+            raise ValueError(f"skill_kind must be one of {SKILL_KINDS}, got {self.skill_kind!r}")
+        if self.skill_kind == "tp":
+            missing = [j for j in tp_skill.ARM_JOINTS
+                       if f"{self.arm}_{j}" not in self.joint_names()]
+            if missing:
+                raise ValueError(f"skill_kind tp needs the hand path, so joints must include "
+                                 f"s0, s1, e0, e1; missing {missing}")
         if self.states_criterion not in CRITERIA:
             raise ValueError(f"states_criterion must be one of {CRITERIA}")
         if self.n_points < 2:
@@ -159,7 +173,7 @@ class LearnerNode(Node):
     kind = "learner"
     Config = LearnerConfig
     inputs = ("mapped", "task_segment", "task_cmd")
-    outputs = ("demo", "demo_verdict", "model", "trajectory")
+    outputs = ("demo", "demo_verdict", "model", "trajectory", "reproduce")
     config: LearnerConfig
 
     async def setup(self) -> None:
@@ -175,6 +189,7 @@ class LearnerNode(Node):
         self._columns: dict[tuple[str, ...], np.ndarray | None] = {}
         self._arm_columns: dict[tuple[str, ...], np.ndarray | None] = {}
         self.last_fit: dict[str, float] = {}  # figures of the latest fit (for logs and tests)
+        self.tp_error = ""  # why the latest fit made no TP model (set by the fit worker)
         if self.store.problems:
             self.counters.last_error = (f"store: skipped {len(self.store.problems)} file(s), "
                                         f"first {self.store.problems[0]}")
@@ -187,6 +202,9 @@ class LearnerNode(Node):
         self.subscribe(self.keys.task_cmd, self.on_command)
         self.queryable(self.keys.pattern("demo"), self._serve_demos)
         self.queryable(self.keys.pattern("model"), self._serve_models)
+        self.tp = TPSkills(self.store, self._store_lock, self.keys, c.arm, c.n_points,
+                           c.duration_s)
+        self.queryable(self.keys.pattern("reproduce"), self.tp.answer)
         # scikit-learn takes 1-2 s to import: pay that now, in the background, not at `learn`.
         self.spawn(asyncio.to_thread(importlib.import_module, "sklearn.mixture"), name="warm-up")
         self.log.info("store %s: %d demos, %d models", c.data_dir,
@@ -424,6 +442,11 @@ class LearnerNode(Node):
                 self._fault("learn_failed", f"skill {skill!r}: {err}", self.keys.task_cmd)
                 return
         self.last_fit = figures
+        if self.tp_error:
+            self._fault("tp_learn_failed", self.tp_error, self.keys.task_cmd)
+            self.tp_error = ""
+        elif "tp_fit_ms" in figures:
+            self.log.info("skill %s: TP model fitted in %.0f ms", skill, figures["tp_fit_ms"])
         self._announce(self.keys.model(skill), model)
         self.trajectory_out.put(traj)
         self.log.info("skill %s: %d states over %d demos in %.0f ms, M1 %.4f rad, %.2f s",
@@ -454,6 +477,7 @@ class LearnerNode(Node):
         traj = to_trajectory(skill, model.lineage.get("arm", self.config.arm), joints,
                              u * duration, mean, cov)
         traj.header = Header(stamp_ns=self.now_ns(), source=self.name)
+        traj.demo_range = tp_skill.range_from_lineage(model.lineage)
         self.trajectory_out.put(traj)
         self.log.info("skill %s: trajectory of the stored model (%d states, %.2f s) published",
                       skill, model.n_states, duration)
@@ -510,18 +534,36 @@ class LearnerNode(Node):
         mean, cov = GMR.from_params(params).predict(u, thesis_covariance=c.thesis_covariance)
         m1 = metrics.m1(mean, stacked.demos()[:, :, 1:])
         params.lineage.update({"fit_ms": f"{fit_ms:.1f}", "m1_rad": repr(m1)})
+        # The layouts the demonstrations covered, from their hand paths (none without S0-E1).
+        hands = hand_paths(c.arm, self.joints, stacked.demos())
+        skill_range = None if hands is None else tp_skill.demo_range(hands[:, 0], hands[:, -1])
+        range_entries = {} if skill_range is None else tp_skill.range_lineage(skill_range)
+        params.lineage.update(range_entries)
         header = Header(stamp_ns=stamp_ns or self.now_ns(), source=self.name)
         model = params.to_skill_model(skill)
         model.header = header
         # Real seconds: the executor plays it back at the demonstrations' own pace.
         traj = to_trajectory(skill, c.arm, self.joints, u * duration, mean, cov)
         traj.header = Header(stamp_ns=header.stamp_ns)
+        traj.demo_range = skill_range
+        figures: dict[str, float] = {}
+        self.tp_error = ""
+        if c.skill_kind == "tp" and hands is not None:  # stored before the joint model is announced
+            # A TP fit that fails (one layout only, a demo with no direction) leaves the joint
+            # skill as it is, and says so.
+            try:
+                tp_model = self.tp.fit(skill, demo_ids, stacked.demos(), hands, c.n_states,
+                                       c.seed, {**lineage, **range_entries}, header)
+                figures["tp_fit_ms"] = float(tp_model.lineage["fit_ms"])
+            except ValueError as err:  # ModelError included
+                self.tp_error = f"skill {skill!r}: no TP model: {err}"
         with self._store_lock:
             self.store.save_model(model)  # on disk before anyone hears of it
         if c.plot:
             self._plot(skill, params, stacked.demos())
         return model, traj, {"fit_ms": fit_ms, "m1_rad": m1, "duration_s": duration,
-                             "n_demos": float(len(demo_ids)), "n_states": float(params.n_states)}
+                             "n_demos": float(len(demo_ids)), "n_states": float(params.n_states),
+                             **figures}
 
     def _plot(self, skill: str, params: GMMParams, demos: np.ndarray) -> None:
         from services.learner.plots import plot_model  # matplotlib only when asked for

@@ -4,6 +4,9 @@ Layout under ``root``::
 
     demos/<demo_id>.msgpack     one protocol.messages.Demonstration each
     models/<skill>.msgpack      one protocol.messages.SkillModel each
+    tp_models/<skill>.msgpack   the skill's task-parameterised GMM (a SkillModel over the
+                                stacked frame views, services/learner/tpgmm.py), when the
+                                learner fits one (skill_kind = "tp")
     rejected/<demo_id>.msgpack  demonstrations refused at teach time (kept for inspection,
                                 never learned from; services/learner/feasibility.py)
 
@@ -165,6 +168,15 @@ def _check_model(msg: Message) -> None:
     GMMParams.from_skill_model(msg)
 
 
+def _check_tp_model(msg: Message) -> None:
+    # As _check_model, and its variables must be the stacked frame views of a TP-GMM.
+    from services.learner.gmm import GMMParams
+    from services.learner.tpgmm import TPGMM
+
+    assert isinstance(msg, SkillModel)
+    TPGMM.from_params(GMMParams.from_skill_model(msg))
+
+
 class DemoStore:
     """Demonstrations and skill models on disk; see the module docstring.
 
@@ -179,6 +191,8 @@ class DemoStore:
         self._models = _Shelf(self.root / "models", SkillModel, "skill", "skill name",
                               check=_check_model)
         self._rejected = _Shelf(self.root / "rejected", Demonstration, "demo_id", "demo id")
+        self._tp_models = _Shelf(self.root / "tp_models", SkillModel, "skill", "skill name",
+                                 check=_check_tp_model)
         self.problems: list[Problem] = []
         self.rescan()
 
@@ -186,7 +200,8 @@ class DemoStore:
         """Scan every directory again; return (and log) the files that were skipped."""
         self.problems = (self._demos.scan(self.remove_temp)
                          + self._models.scan(self.remove_temp)
-                         + self._rejected.scan(self.remove_temp))
+                         + self._rejected.scan(self.remove_temp)
+                         + self._tp_models.scan(self.remove_temp))
         for p in self.problems:
             log.warning("store: skipped %s", p)
         return list(self.problems)
@@ -246,3 +261,17 @@ class DemoStore:
 
     def delete_model(self, skill: str) -> bool:
         return self._models.delete(skill)
+
+    # ------------------------------------------------------------------ task-parameterised models
+
+    def save_tp_model(self, model: SkillModel) -> Path:
+        """Store a skill's TP-GMM beside its joint-space model (``tp_models/``)."""
+        return self._tp_models.save(model)
+
+    def load_tp_model(self, skill: str) -> SkillModel:
+        msg = self._tp_models.load(skill)
+        assert isinstance(msg, SkillModel)
+        return msg
+
+    def list_tp_models(self) -> list[str]:
+        return sorted(self._tp_models.index)

@@ -266,6 +266,38 @@ async def test_goal_result_round_trip_preemption_and_stop(bus) -> None:
         assert executor.counters.decode_errors == {}
 
 
+async def test_obstacles_perception_sees_are_kept_clear_of(bus) -> None:
+    """Every obstacle in the detections (two share a label) reaches the world model, and a
+    move into one is refused with what it would hit, before the arm moves."""
+    config = ExecutorConfig(obstacle_sizes={"obstacle": [0.16, 0.03, 0.14],
+                                            "pillar": [0.1, 0.1, 0.8]})
+    executor, robot, probe = ExecutorNode(config, bus), FakeRobot(bus=bus), Probe(bus=bus)
+    async with running(executor, robot, probe):
+        probe.objects.put(ObjectDetections(camera="head_camera", objects=[
+            ObjectDetection(label="block_a", position=[0.66, -0.2, TABLE_Z], yaw=0.1),
+            ObjectDetection(label="block_b", position=[0.64, -0.4, TABLE_Z], yaw=-0.1),
+            ObjectDetection(label="obstacle", position=[0.9, 0.2, TABLE_Z], yaw=0.3),
+            ObjectDetection(label="obstacle", position=[0.9, -0.5, TABLE_Z], yaw=0.0),
+            # Standing over A, taller than the approach height.
+            ObjectDetection(label="pillar", position=[0.66, -0.2, TABLE_Z], yaw=0.0)]))
+        assert await until(lambda: executor.robot.obstacle_objects is not None, 10)
+        probe.goal("locate", "g1")
+        res = await probe.result()
+        assert res.success, res.cause
+        names = executor.actions.plan_world().names()
+        assert names.count("obstacle") == 2 and "pillar" in names and "block_a" in names
+        before = len(robot.commands)
+        q_before = robot.q[:7].copy()
+        probe.goal("approach", "g2")
+        res = await probe.result()
+        assert not res.success
+        assert res.cause.startswith("path refused: approach: ") and "inside pillar" in res.cause
+        assert res.detail["min_clearance_mm"] < 0
+        assert await until(lambda: landed(executor, robot), 10)
+        # Holds only: nothing of the approach was sent.
+        assert all(np.abs(q - q_before).max() < 1e-3 for _, q in robot.commands[before:])
+
+
 async def test_joint_states_stopping_mid_motion_faults_and_holds(bus) -> None:
     executor, robot, probe = nodes(bus)
     async with running(executor, robot, probe):

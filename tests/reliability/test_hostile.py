@@ -62,9 +62,16 @@ _enc = msgspec.msgpack.Encoder()
 
 # --------------------------------------------------------------------------- keys
 
+# Keys a node reads only as replies to its own queries: a put reaches no subscriber there,
+# so the storm cannot test them; hostile replies are tested in
+# tests/integration/test_learner_tp.py (test_hostile_reproduce_replies_are_counted...).
+QUERIED_ONLY = {"executor": {"reproduce"}}
+
+
 def node_keys() -> dict[str, list[str]]:
     """The concrete keys each node reads; the recorder (``**``) reads every typed key."""
-    out = {n: sorted({concrete_key(s, PARAMS) for s in wiring_inputs(n) if s.type is not None})
+    out = {n: sorted({concrete_key(s, PARAMS) for s in wiring_inputs(n)
+                      if s.type is not None and s.name not in QUERIED_ONLY.get(n, set())})
            for n in NODES if n != "recorder"}
     everything = {k for keys in out.values() for k in keys}
     covered = {KEYS.parse(k)[0].name for k in everything}
@@ -106,6 +113,9 @@ def samples() -> dict[type[m.Message], m.Message]:
         m.SkillModel(skill="hostile", variables=["t", "q"], priors=_f(2), means=_f(2, 2),
                      covariances=_f(2, 2, 2), n_states=2),
         m.Trajectory(skill="hostile", arm=ARM, joint_names=names, times=_f(3), means=_f(3, n)),
+        m.SkillReproduction(skill="hostile", ok=True, path=m.Trajectory(
+            skill="hostile", arm=ARM, joint_names=list(m.HAND_PATH_NAMES), times=_f(3),
+            means=_f(3, 3)), layout={"grasp_x": 0.5}),
         m.TaskCommand(command="pause", skill="hostile"),
         m.TaskStatus(state="hostile", progress=0.5),
         m.ExecutorGoal(goal_id="hostile", action="hold", arm="hostile", params={"x": 0.1}),

@@ -20,10 +20,19 @@ from protocol import kinematics
 from protocol.arrays import NDArray
 from protocol.baxter import LOWER, MAX_SPEED, UPPER
 from protocol.messages import EndpointState, ExecutorGoal, ObjectDetection, Trajectory
-from services.executor import ik
+from services.executor import ik, motions
 from services.executor.actions import A, ActionResult, B, RobotFault, RobotIO
 from services.executor.goals import Actions
-from services.executor.place import LEARNED, LEARNED_REASON, MIN_JERK, NO_TRAJECTORY, REFUSED
+from services.executor.place import (
+    BASELINE_REASON,
+    LEARNED,
+    LEARNED_REASON,
+    MIN_JERK,
+    MIN_JERK_REFUSED,
+    NO_TRAJECTORY,
+    OVER_THE_TOP,
+    REFUSED,
+)
 from services.executor.press import PressSettings, next_press
 from services.executor.safety import table_margin
 from services.executor.settings import ActionSettings
@@ -56,6 +65,7 @@ class FakeWorld(RobotIO):
         self.alive = True
         self.a_bias = np.zeros(3)  # perception error on A
         self.see = {A, B}
+        self.others: list[ObjectDetection] = []  # other objects perception reports (obstacles)
         self.traj: Trajectory | None = None
         self.sent: list[tuple[float, np.ndarray]] = []
         self.states = 0
@@ -78,6 +88,7 @@ class FakeWorld(RobotIO):
             objs[A] = ObjectDetection(label=A, position=(self.a + self.a_bias).tolist(), yaw=self.a_yaw)
         if B in self.see:
             objs[B] = ObjectDetection(label=B, position=self.b.tolist(), yaw=self.b_yaw)
+        objs.update((o.label, o) for o in self.others)
         return self.t, objs
 
     def trajectory(self):
@@ -303,6 +314,190 @@ async def test_transport_result_names_the_path_it_took_and_why(make, path, reaso
     assert res.detail["tcp_error_mm"] < 2.0  # either way it arrives above B
     # The next goal reports no path of its own.
     assert (await actions.run(goal("align"))).path == ""
+
+
+def through_the_table(traj: Trajectory) -> Trajectory:
+    """The carry with S1 lowered by up to 0.6 rad half-way: the hand dips through the table."""
+    means = traj.means.numpy().copy()
+    t = traj.times.numpy()
+    means[:, 1] += 0.6 * np.sin(np.pi * t / t[-1])
+    return Trajectory(skill=traj.skill, arm=traj.arm, joint_names=traj.joint_names,
+                      times=traj.times, means=NDArray.of(means))
+
+
+def lowest_point(s: ActionSettings, q: np.ndarray) -> np.ndarray:
+    """Height (m, base frame) of the lowest of the fingertips and a held brick's underside,
+    per command (N, 7), for a gripper pointing down (the transport keeps it so)."""
+    tcp_z = kinematics.fk_hand(s.arm, q)[:, 2, 3] - s.tcp_offset
+    fingertips = tcp_z - (0.068 - s.tcp_offset)
+    return np.minimum(fingertips, tcp_z - s.grasp_offset_z - s.block_height / 2)
+
+
+async def test_a_learned_path_through_the_table_is_refused_before_any_command_is_sent() -> None:
+    """The acceptance test of issue 20, item 3: the planner accepts the learned carry (it is
+    within the joint limits), the world check refuses it before its first command, and the
+    min-jerk move that runs instead never goes near the table."""
+    s = settings()
+    world = FakeWorld(s)
+    logged: list[str] = []
+    actions = Actions(world, s, log=logged.append)
+    await run_sequence(world, actions, ["locate", "approach", "descend", "grasp", "lift"])
+    learned = carry(world, actions, s)
+    world.traj = through_the_table(learned)
+    # What the learned plan would command: deep below the table top half-way.
+    means = world.traj.means.numpy()
+    plan = motions.transport_plan(s.arm, means[:, :4], world.traj.times.numpy(), world.joints(),
+                                  learned.means.numpy()[-1], actions._place_yaw(actions.memory.b),
+                                  speed_fraction=s.joint_speed_fraction * s.speed_scale)
+    assert plan.ok, plan.reason
+    assert lowest_point(s, plan.q).min() < s.table_z - 0.05
+    before = len(world.sent)
+    res = await actions.run(goal("transport"))
+    assert res.success, res.cause
+    sent = np.stack([q for _, q in world.sent[before:]])
+    assert lowest_point(s, sent).min() > s.table_z + 0.05  # none of its commands went out
+    assert res.path == MIN_JERK and res.path != LEARNED
+    assert res.path_reason.startswith(REFUSED + ": ") and "below the table top at t=" in \
+        res.path_reason, res.path_reason
+    assert res.detail["learned_refused"] == 1.0 and res.detail["used_learned_trajectory"] == 0.0
+    assert res.detail["learned_clearance_mm"] < -50.0
+    assert res.detail["min_clearance_mm"] > s.plan_margin * 1e3  # what ran: clear
+    assert [m for m in logged if m.startswith("transport:")] == \
+        [f"transport: {res.path_reason}; a min-jerk joint move instead"]
+
+
+def wall_between_a_and_b(world: FakeWorld, height: float = 0.14) -> ObjectDetection:
+    """A wall (the default obstacle size, 16 x 3 cm) across the A-B line, half-way."""
+    mid = (world.a + world.b) / 2
+    return ObjectDetection(label="obstacle", position=[mid[0], mid[1], mid[2] + height / 2],
+                           yaw=0.0)
+
+
+def flat_carry(world: FakeWorld, actions: Actions, s: ActionSettings) -> Trajectory:
+    """A learned carry without its arc: through the wall at the lift height."""
+    traj = carry(world, actions, s)
+    t = traj.times.numpy()
+    means = traj.means.numpy().copy()
+    means[:, 1] += 0.15 * np.sin(np.pi * t / t[-1])
+    return Trajectory(skill=traj.skill, arm=traj.arm, joint_names=traj.joint_names,
+                      times=traj.times, means=NDArray.of(means))
+
+
+@pytest.mark.parametrize("learned", [True, False], ids=["learned_hits", "none_received"])
+async def test_a_carry_into_an_obstacle_goes_over_the_top(learned: bool) -> None:
+    """The learned carry and the min-jerk move both go through a wall between A and B: both
+    refused, the over-the-top path runs, every command keeps the held brick over the wall,
+    and the task still ends with A seated on B."""
+    s = settings()
+    world = FakeWorld(s)
+    wall = wall_between_a_and_b(world)
+    world.others = [wall]
+    logged: list[str] = []
+    actions = Actions(world, s, log=logged.append)
+    await run_sequence(world, actions, ["locate", "approach", "descend", "grasp", "lift"])
+    world.traj = flat_carry(world, actions, s) if learned else None
+    before = len(world.sent)
+    res = await actions.run(goal("transport"))
+    assert res.success, res.cause
+    assert res.path == OVER_THE_TOP
+    first = REFUSED + ": " if learned else NO_TRAJECTORY + "; "
+    assert res.path_reason.startswith(first), res.path_reason
+    assert f"; {MIN_JERK_REFUSED}: " in res.path_reason and "inside obstacle" in res.path_reason
+    assert res.detail["min_jerk_refused"] == 1.0 and res.detail["min_jerk_clearance_mm"] < 0
+    assert res.detail.get("learned_refused", 0.0) == float(learned)
+    assert res.detail["min_clearance_mm"] >= s.plan_margin * 1e3
+    assert res.detail["tcp_error_mm"] < 2.0
+    # Independently of the world model: over the wall's footprint (grown by the brick's and
+    # the fingers' reach), the lowest point is above its top.
+    sent = np.stack([q for _, q in world.sent[before:]])
+    tcp = kinematics.fk_hand(s.arm, sent)[:, :3, 3]
+    over = (np.abs(tcp[:, 0] - wall.position[0]) < 0.08 + 0.06) & \
+        (np.abs(tcp[:, 1] - wall.position[1]) < 0.015 + 0.06)
+    assert over.sum() > 5
+    assert lowest_point(s, sent)[over].min() > s.table_z + 0.14
+    assert [m for m in logged if m.startswith("transport:")] == [
+        f"transport: {res.path_reason.rsplit('; over the top', 1)[0]}; over the top "
+        f"({res.path_reason.rsplit('(', 1)[1]} instead"]
+    rest = await run_sequence(world, actions, ["align", "insert", "release", "retreat", "home"])
+    assert all(r.success for r in rest.values()), {k: r.cause for k, r in rest.items()}
+    assert world.a[2] - world.b[2] == pytest.approx(SEATED_DZ, abs=1e-6)
+
+
+async def test_the_min_jerk_baseline_runs_through_the_wall_and_says_so() -> None:
+    """transport = min_jerk (lfd eval --transport min-jerk): the min-jerk move runs even
+    though a learned carry was received and the world check finds the wall in its way; the
+    result names the baseline, reports what the check found (not enforced) and the log says
+    it. The commands do go through the wall: that is what the baseline measures."""
+    s = settings(transport="min_jerk")
+    world = FakeWorld(s)
+    wall = wall_between_a_and_b(world)
+    world.others = [wall]
+    logged: list[str] = []
+    actions = Actions(world, s, log=logged.append)
+    await run_sequence(world, actions, ["locate", "approach", "descend", "grasp", "lift"])
+    world.traj = carry(world, actions, s)
+    before = len(world.sent)
+    res = await actions.run(goal("transport"))
+    assert res.success, res.cause
+    assert res.path == MIN_JERK and res.detail["used_learned_trajectory"] == 0.0
+    assert res.path_reason.startswith(BASELINE_REASON + "; the world check would refuse it "
+                                      "(not enforced): "), res.path_reason
+    assert res.detail["baseline_would_touch"] == 1.0 and res.detail["min_clearance_mm"] < 0
+    assert res.detail["path_length_mm"] > 50.0
+    assert f"transport: {res.path_reason}" in logged
+    sent = np.stack([q for _, q in world.sent[before:]])
+    tcp = kinematics.fk_hand(s.arm, sent)[:, :3, 3]
+    over = (np.abs(tcp[:, 0] - wall.position[0]) < 0.08) & \
+        (np.abs(tcp[:, 1] - wall.position[1]) < 0.015)
+    assert over.any() and lowest_point(s, sent)[over].min() < s.table_z + 0.14
+
+
+def test_transport_setting_is_validated() -> None:
+    with pytest.raises(ValueError, match="transport must be learned or min_jerk"):
+        settings(transport="straight")
+
+
+async def test_transport_refuses_when_not_even_over_the_top_is_clear() -> None:
+    """A wall seen after the lift, too tall to carry over: refused with every reason, and
+    the arm does not move."""
+    s = settings(obstacle_sizes={"obstacle": [0.16, 0.03, 1.5]})
+    world = FakeWorld(s)
+    logged: list[str] = []
+    actions = Actions(world, s, log=logged.append)
+    await run_sequence(world, actions, ["locate", "approach", "descend", "grasp", "lift"])
+    world.others = [wall_between_a_and_b(world, 1.5)]
+    world.traj = flat_carry(world, actions, s)
+    before = len(world.sent)
+    res = await actions.run(goal("transport"))
+    assert not res.success
+    assert res.cause.startswith(f"transport refused: {REFUSED}: ")
+    assert f"; {MIN_JERK_REFUSED}: " in res.cause and "; over the top unreachable: " in res.cause
+    assert res.detail["learned_refused"] == res.detail["min_jerk_refused"] == 1.0
+    held = world.sent[before - 1][1]
+    assert all(np.array_equal(q, held) for _, q in world.sent[before:])  # holds only
+    assert any("over the top unreachable" in m for m in logged)
+
+
+async def test_a_descent_into_an_obstacle_is_refused_before_it_moves() -> None:
+    """An obstacle where the open fingers would come down beside A: the descent is refused
+    with what it would hit; the arm stays at the approach height."""
+    s = settings()
+    world = FakeWorld(s)
+    logged: list[str] = []
+    actions = Actions(world, s, log=logged.append)
+    await run_sequence(world, actions, ["locate", "approach"])
+    yaw = world.hand_yaw()
+    side = np.array([math.sin(yaw), -math.cos(yaw)])  # the hand's y axis: across the fingers
+    xy = world.a[:2] + 0.048 * side
+    world.others = [ObjectDetection(label="obstacle", position=[xy[0], xy[1], s.table_z + 0.07],
+                                    yaw=yaw)]
+    before = len(world.sent)
+    res = await actions.run(goal("descend"))
+    assert not res.success and res.cause.startswith("path refused: descent: fingers ")
+    assert "inside obstacle" in res.cause and res.detail["min_clearance_mm"] < 0
+    held = world.sent[before - 1][1]
+    assert all(np.array_equal(q, held) for _, q in world.sent[before:])  # holds only
+    assert any(m.startswith("descent refused: fingers ") for m in logged)
 
 
 def test_executor_result_carries_the_path_and_old_payloads_still_decode() -> None:
@@ -960,6 +1155,16 @@ def test_settings_are_validated() -> None:
                 {"home": [0.0] * 6}, {"press_axis_sign": 0.5}, {"line_speed": math.nan},
                 {"follow_keepalive_s": 0.1}, {"follow_keepalive_s": -0.01}):
         with pytest.raises(ValueError):
+            ActionSettings(**bad)
+    # The world model's settings, each error naming the field.
+    for bad, field in (({"plan_margin": -0.01}, "plan_margin"),
+                       ({"plan_contact_zone": math.nan}, "plan_contact_zone"),
+                       ({"plan_contact_depth": -1.0}, "plan_contact_depth"),
+                       ({"over_top_clearance": 0.005}, "over_top_clearance"),
+                       ({"obstacle_sizes": {"wall": [0.1, 0.1]}}, "obstacle_sizes"),
+                       ({"obstacle_sizes": {"wall": [0.1, 0.0, 0.1]}}, "obstacle_sizes"),
+                       ({"block_width": 0.0}, "block_width")):
+        with pytest.raises(ValueError, match=field):
             ActionSettings(**bad)
     lim = ActionSettings(speed_scale=0.4).safety_limits()
     assert lim.deadman_timeout == 0.2 and lim.speed_scale == 0.4

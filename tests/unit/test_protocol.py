@@ -73,12 +73,33 @@ def demonstration(draw):
 
 
 @st.composite
+def skill_range(draw):
+    lows = draw(vec(3))
+    spreads = draw(st.lists(st.floats(0.0, 6.0), min_size=3, max_size=3))
+    (d0, a0, h0), (dd, da, dh) = lows, spreads
+    return m.SkillRange(n_demos=draw(st.integers(1, 50)), distance_min_m=d0,
+                        distance_max_m=d0 + dd, direction_min_rad=a0, direction_max_rad=a0 + da,
+                        height_min_m=h0, height_max_m=h0 + dh)
+
+
+@st.composite
 def trajectory(draw):
     t, n = draw(st.integers(1, 5)), draw(st.integers(1, 4))
     return m.Trajectory(header=draw(headers), skill="s", arm="left",
                         joint_names=[f"j{i}" for i in range(n)], times=draw(arrays((t,))),
                         means=draw(arrays((t, n))),
-                        covariances=draw(st.none() | arrays((t, n, n))))
+                        covariances=draw(st.none() | arrays((t, n, n))),
+                        demo_range=draw(st.none() | skill_range()))
+
+
+@st.composite
+def skill_reproduction(draw):
+    if draw(st.booleans()):
+        return m.SkillReproduction(header=draw(headers), skill="s", ok=True,
+                                   path=draw(trajectory()),
+                                   layout=draw(st.dictionaries(names, finite, max_size=3)))
+    return m.SkillReproduction(header=draw(headers), skill="s", ok=False,
+                               reason=draw(st.text(min_size=1)))
 
 
 STRATEGIES: dict[type, st.SearchStrategy] = {
@@ -125,6 +146,7 @@ STRATEGIES: dict[type, st.SearchStrategy] = {
                              notes=st.lists(st.text(), max_size=2), stored_as=names),
     m.SkillModel: skill_model(),
     m.Trajectory: trajectory(),
+    m.SkillReproduction: skill_reproduction(),
     m.TaskCommand: st.builds(m.TaskCommand, header=headers, command=st.sampled_from(
         ["teach", "learn", "reproduce", "pause", "resume", "abort", "reset"]), skill=names,
         args=st.dictionaries(names, st.text(), max_size=2)),

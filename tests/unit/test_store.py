@@ -83,7 +83,8 @@ def test_ids_are_validated(tmp_path, bad) -> None:
         validate_id(bad)
     with pytest.raises(StoreError):
         store.save_demo(_demo(bad))
-    assert not any(p.name not in ("demos", "models", "rejected") for p in tmp_path.iterdir())
+    assert not any(p.name not in ("demos", "models", "rejected", "tp_models")
+                   for p in tmp_path.iterdir())
     assert list((tmp_path / "demos").iterdir()) == []
 
 
