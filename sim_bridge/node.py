@@ -58,6 +58,7 @@ from sim_bridge.commands import (
     puppet_points,
 )
 from sim_bridge.fast_streams import RawOut, StreamCounters, array_dict
+from sim_bridge.obstacle_truth import ObstacleWatch
 from sim_bridge.robot import MujocoRobot, RobotInterface
 from sim_bridge.scene import LAYOUTS
 from sim_bridge.sim import STREAM_GAP_S
@@ -265,6 +266,7 @@ class SimBridgeNode(Node):
         if c.head_rate_hz and c.head_depth:
             self._cam_out[HEAD_CAMERA, "depth"] = self.publisher(k.camera(HEAD_CAMERA, "depth"))
         self._truth_out: RawOut | None = None  # declared with the other sim-thread streams
+        self._obstacle: ObstacleWatch | None = None  # the scene's obstacle's contacts, if one
         self._thread = threading.Thread(target=self._sim_thread, name=f"{self.name}-sim", daemon=True)
         self._thread.start()
         await asyncio.to_thread(self._ready.wait, 60.0)
@@ -366,6 +368,8 @@ class SimBridgeNode(Node):
             self._ready.set()
             return
         self.robot = robot
+        # What touches the obstacle (a scene with one): ground truth for the eval's scoring.
+        self._obstacle = ObstacleWatch.of(robot.sim.model) if robot.sim is not None else None
         self._ready.set()
         try:
             self._run(robot)
@@ -430,6 +434,8 @@ class SimBridgeNode(Node):
             t_physics = time.perf_counter()
             robot.step(TICK_STEPS)
             physics += time.perf_counter() - t_physics
+            if self._obstacle is not None:
+                self._obstacle.tick(robot.sim.data)  # type: ignore[union-attr]
             step += TICK_STEPS
             t_ns = t0_ns + step * STEP_NS
             self._sim_ns = t_ns
@@ -566,8 +572,11 @@ class SimBridgeNode(Node):
     def _publish_truth(self, robot: MujocoRobot, t_ns: int) -> None:
         assert self._truth_out is not None
         # SimTruth's fields, as ObjectPose dicts (structs here cost ~5 us a message).
-        self._truth_out.put({"objects": [{"name": n, "position": p, "orientation": q}
-                                         for n, (p, q) in robot.truth().items()]}, t_ns)
+        truth: dict[str, object] = {"objects": [{"name": n, "position": p, "orientation": q}
+                                                for n, (p, q) in robot.truth().items()]}
+        if self._obstacle is not None:
+            truth["obstacle"] = self._obstacle.summary()
+        self._truth_out.put(truth, t_ns)
 
     def _publish_head(self, robot: MujocoRobot, t_ns: int) -> None:
         c = self.config

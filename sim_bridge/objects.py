@@ -53,6 +53,12 @@ class SceneObjects:
         self.mocap_bodies: dict[str, int] = {
             m.body(b).name: int(m.body_mocapid[b]) for b in range(m.nbody) if m.body_mocapid[b] >= 0}
 
+    @property
+    def movable(self) -> list[str]:
+        """What a layout may place: the free bodies and the mocap bodies (the obstacle; the
+        layouts name no puppet part)."""
+        return [*self.free_objects, *self.mocap_bodies]
+
     def _to_base(self, p_world: np.ndarray) -> np.ndarray:
         return self._r0.T @ (np.asarray(p_world, dtype=float) - self._p0)
 
@@ -135,16 +141,19 @@ class SceneObjects:
             self.set_mocap("puppet_legs", np.array([base[0], base[1], (base[2] + floor_z) / 2]))
 
     def place(self, rng: np.random.Generator, layout: Layout) -> None:
-        """Put the free objects where :func:`~sim_bridge.scene.draw_placements` draws them
-        (heights kept)."""
+        """Put the free and mocap bodies of ``layout`` where
+        :func:`~sim_bridge.scene.draw_placements` draws them (heights kept)."""
         d = self.data
-        for name, xy, yaw in draw_placements(rng, layout, self.free_objects):
-            adr = self.free_objects[name]
-            z_world = d.qpos[adr + 2]
-            p_base = self._to_base(np.array([0.0, 0.0, z_world]))
-            p = self._to_world(np.array([xy[0], xy[1], p_base[2]]))
-            d.qpos[adr:adr + 3] = p
-            d.qpos[adr + 3:adr + 7] = self._quat_to_world(np.array([math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]))
+        for name, xy, yaw in draw_placements(rng, layout, self.movable):
+            if name in self.free_objects:
+                adr = self.free_objects[name]
+                pos, quat = d.qpos[adr:adr + 3], d.qpos[adr + 3:adr + 7]
+            else:
+                mid = self.mocap_bodies[name]
+                pos, quat = d.mocap_pos[mid], d.mocap_quat[mid]
+            z_base = self._to_base(np.array([0.0, 0.0, pos[2]]))[2]
+            pos[:] = self._to_world(np.array([xy[0], xy[1], z_base]))
+            quat[:] = self._quat_to_world(np.array([math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]))
 
 def _quat_z_to(direction: np.ndarray) -> np.ndarray:
     """Quaternion (w, x, y, z) turning +z onto ``direction`` (identity if it is ~zero)."""

@@ -192,7 +192,7 @@ class MujocoRobot(RobotInterface):
 
         self.sim = sim = Simulator(self.scene, seed=self.seed)
         if self.layout != "default":
-            sim.layout = named_layout(self.layout, list(sim.free_objects))
+            sim.layout = named_layout(self.layout, sim.objects.movable)
             sim.reset(self.seed)
         if self.sensor_noise:
             sim.set_sensor_noise(SensorNoise(), seed=self.seed)

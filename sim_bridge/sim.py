@@ -157,7 +157,7 @@ class Simulator:
         self.objects = SceneObjects(m, self.data, self._p0, self._r0, self._q0)
         self.free_objects = self.objects.free_objects
         self.mocap_bodies = self.objects.mocap_bodies
-        self.layout = layout or default_layout(list(self.free_objects))
+        self.layout = layout or default_layout(self.objects.movable)
 
         self._goal = np.zeros(14)
         self._v_cmd = np.zeros(14)

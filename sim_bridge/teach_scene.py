@@ -1,13 +1,17 @@
 """The teaching scene (``scene_teach.xml``) as every synthetic teacher sees it, and the task
 it is asked to demonstrate: the head camera (the Kinect's viewpoint), the person's target
 block, the table and the floor, and :class:`Task` (carry block A onto block B with one robot
-arm). Pure facts, shared by the teachers and the teacher node; it imports no node package, so
-a teacher that must not depend on the mapper or the executor can use it."""
+arm); for ``scene_obstacle_teach.xml`` also the two walls (:class:`Wall`, :data:`OBSTACLE_TEACH`):
+the person's, which they carry their block over, and the robot's, which the robot's hand
+following them must clear. Pure facts, shared by the teachers and the teacher node; it imports
+no node package, so a teacher that must not depend on the mapper or the executor can use it."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+import numpy as np
 
 from protocol.baxter import ARMS
 from protocol.workcell import TABLE_Z  # noqa: F401 - the teach scene's table top, for its users
@@ -48,3 +52,76 @@ class Task:
             return t
         a, b = t.block_a, t.block_b
         return cls(arm, (a[0], -a[1], a[2]), (b[0], -b[1], b[2]))
+
+
+@dataclass(frozen=True)
+class Wall:
+    """A box standing on the table, base frame: ``center`` (m), ``half_size`` (long, thick,
+    tall; m) and the ``yaw`` of its long side (rad). The obstacle scenes' walls are
+    obstacle.xml's box (half sizes 0.08, 0.015, 0.07)."""
+
+    center: tuple[float, float, float]
+    half_size: tuple[float, float, float] = (0.08, 0.015, 0.07)
+    yaw: float = 0.0
+
+    def __post_init__(self) -> None:
+        if len(self.center) != 3 or not all(math.isfinite(v) for v in self.center):
+            raise ValueError(f"Wall.center must be three finite numbers, got {self.center!r}")
+        if len(self.half_size) != 3 or not all(v > 0 for v in self.half_size):
+            raise ValueError(f"Wall.half_size must be three positive numbers, got "
+                             f"{self.half_size!r}")
+
+    @property
+    def top(self) -> float:
+        """Height of its top face (base z, m)."""
+        return self.center[2] + self.half_size[2]
+
+    def local_xy(self, xy: np.ndarray) -> np.ndarray:
+        """Base-frame x-y points (..., 2) in the wall's frame (x along its long side)."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        d = np.asarray(xy, dtype=float)[..., :2] - np.asarray(self.center[:2])
+        return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+
+    def over(self, xy: np.ndarray, grow: float = 0.0) -> np.ndarray:
+        """Whether x-y points (..., 2) lie over its footprint grown by ``grow`` (m)."""
+        local = np.abs(self.local_xy(xy))
+        return (local[..., 0] <= self.half_size[0] + grow) & (local[..., 1] <= self.half_size[1] + grow)
+
+    def crossing(self, start: np.ndarray, end: np.ndarray, grow: float = 0.0
+                 ) -> tuple[float, float] | None:
+        """The part (u0, u1) of the straight x-y line ``start`` -> ``end`` (u from 0 to 1)
+        over the footprint grown by ``grow``; None if the line misses it."""
+        a, b = self.local_xy(np.asarray(start)[:2]), self.local_xy(np.asarray(end)[:2])
+        lo, hi = 0.0, 1.0
+        for k in range(2):
+            half = self.half_size[k] + grow
+            d = b[k] - a[k]
+            if abs(d) < 1e-12:
+                if abs(a[k]) > half:
+                    return None
+                continue
+            u0, u1 = sorted(((-half - a[k]) / d, (half - a[k]) / d))
+            lo, hi = max(lo, u0), min(hi, u1)
+        return (lo, hi) if lo <= hi else None
+
+
+@dataclass(frozen=True)
+class ObstacleTeach:
+    """``scene_obstacle_teach.xml``'s facts: the person's block start (their target is the
+    teach scene's) and the person's wall between the two. The robot's side has no wall: the
+    teach scene has no robot-side blocks, and where the robot's hand goes depends on the
+    person (the mapped carries' middles spread over x 0.64-0.84, y -0.30..-0.51 m for
+    teacher seeds 1-8), so a fixed wall there stood under only 5 of 24 carries and the
+    robot, following live, ran into it. What the robot learns is the carry relative to A
+    and B; the assembly scene's wall stands between those."""
+
+    block_start: tuple[float, float, float]
+    teacher_wall: Wall
+
+
+# The person's block starts 12 cm from their target (the teach scene's 9.5 cm leaves no room
+# for a 3 cm wall between them), the wall midway, its long side across the carry.
+OBSTACLE_TEACH = ObstacleTeach(
+    block_start=(1.40, 0.03, -0.1675),
+    teacher_wall=Wall((1.39, 0.09, TABLE_Z + 0.07)),
+)

@@ -46,11 +46,17 @@ from protocol.messages import (
     SkeletonFrame,
 )
 from services.runtime import Node, NodeConfig
-from sim_bridge.teach_scene import HEAD_CAMERA_ORIENTATION, HEAD_CAMERA_POSITION, Task
+from sim_bridge.teach_scene import (
+    HEAD_CAMERA_ORIENTATION,
+    HEAD_CAMERA_POSITION,
+    OBSTACLE_TEACH,
+    Task,
+)
 from sim_bridge.teacher_frames import DemoTruth, TeacherFrame
 
 TEACHER_MODELS = ("human", "robot_inverse")  # TeacherNodeConfig.model: who teaches
 HUMAN_PACKAGE = "sim_bridge.human"  # where model "human" lives
+TEACH_SCENES = ("teach", "obstacle_teach")  # TeacherNodeConfig.scene: the simulator's scene
 
 
 class TeacherModel(Protocol):
@@ -81,6 +87,7 @@ class TeacherNodeConfig(NodeConfig):
     pause_s: float = 2.0  # rest between demonstrations (s)
     lead_in_s: float = 4.0  # before the first one: the robot is led from its start posture to rest (s)
     arm: str = "right"  # robot arm the teaching drives (right, left)
+    scene: str = "teach"  # the simulator's teaching scene: teach, or obstacle_teach (the person carries their block over a wall; human model only)
     mirror: bool = False  # the mapper's mirror mode: the person's other arm drives it
     noise: bool = True  # Kinect noise, inferred joints, dropped frames (False: exact skeletons)
     feedback: bool = True  # the person adapts to what the robot does (its endpoint); False: they ignore it
@@ -108,6 +115,13 @@ class TeacherNodeConfig(NodeConfig):
                              f"only, not of model {self.model!r}")
         if self.arm not in ARMS:
             raise ValueError(f"arm must be one of {ARMS}, got {self.arm!r}")
+        if self.scene not in TEACH_SCENES:
+            raise ValueError(f"scene must be one of {', '.join(TEACH_SCENES)}, got {self.scene!r}")
+        if self.scene == "obstacle_teach" and (self.model != "human" or self.arm != "right"):
+            # The walls stand for the right arm's carry; the robot-inverse teacher plans no
+            # carry over one.
+            raise ValueError(f"scene obstacle_teach is taught by model human with the right "
+                             f"arm, not model {self.model!r} with the {self.arm} arm")
         if (self.demos < 0 or self.pause_s < 0 or self.lead_in_s < 0 or self.clock_wait_s < 0
                 or self.max_extra_demos < 0):
             raise ValueError("demos, pause_s, lead_in_s, clock_wait_s and max_extra_demos must "
@@ -160,7 +174,8 @@ def make_teacher(c: TeacherNodeConfig) -> TeacherModel:
 
 def _human_teacher(c: TeacherNodeConfig) -> TeacherModel:
     """The human teacher for node config ``c``: who is drawn from the seed; the person's
-    block and target are in the scene, on their side of the table."""
+    block and target are in the scene, on their side of the table (in obstacle_teach with
+    the person's wall between them)."""
     try:
         from sim_bridge.human import HumanTeacher, HumanTeacherConfig
         from sim_bridge.human.scene import Scene
@@ -170,11 +185,14 @@ def _human_teacher(c: TeacherNodeConfig) -> TeacherModel:
         raise RuntimeError(f"teacher model 'human' needs the package {HUMAN_PACKAGE}, which "
                            f"is not installed in this checkout; use model robot_inverse "
                            f"(--teacher robot-inverse) until it is") from err
+    over_wall = c.scene == "obstacle_teach"
     scene = Scene(camera_position=tuple(c.camera_position),  # type: ignore[arg-type]
-                  camera_orientation=tuple(c.camera_orientation))  # type: ignore[arg-type]
+                  camera_orientation=tuple(c.camera_orientation),  # type: ignore[arg-type]
+                  wall=OBSTACLE_TEACH.teacher_wall if over_wall else None)
+    where = {"block_start": OBSTACLE_TEACH.block_start} if over_wall else {}
     config = HumanTeacherConfig(seed=c.seed, arm=c.arm, mirror=c.mirror, noise=c.noise,
                                 feedback=c.feedback, lead_in_s=c.lead_in_s, pause_s=c.pause_s,
-                                scene=scene)
+                                scene=scene, **where)
     return HumanTeacher(config, demos=c.demos)
 
 

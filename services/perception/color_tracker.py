@@ -106,7 +106,10 @@ class TrackerConfig:
     # 1.2 m are only ~5 px wide at 320x240, so opening would eat them)
     min_depth: float = 0.05  # m; nearer depth readings are invalid
     max_depth: float = 8.0  # m; farther readings are invalid (a renderer's far plane, no return)
-    depth_tolerance: float = 0.05  # m; blob pixels farther than this from the median depth drop
+    # 0.15 m: the obstacle scene's 16 cm wall, seen end-on, spans more depth than 0.05 m let
+    # through, and the trimmed footprint put it up to 9 mm off (0.9 mm at 0.15 m, 20 eval
+    # layouts); the blocks' errors did not change at all (40 layouts, seeds 100-139).
+    depth_tolerance: float = 0.15  # m; blob pixels farther than this from the median depth drop
     min_valid_fraction: float = 0.5  # of a blob's pixels need valid depth, else no detection
     min_valid_px: int = 4  # and at least this many
     height_bin: float = 0.003  # m; histogram bin for finding the top face's height

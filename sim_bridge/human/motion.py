@@ -13,6 +13,7 @@ from typing import Literal
 import numpy as np
 
 from sim_bridge.human.body import Person, Stance, shoulder_of
+from sim_bridge.teach_scene import Wall
 
 Phase = Literal["idle", "approach", "grasp", "carry", "hold", "release", "withdraw", "rest"]
 GRASPING_PHASES: tuple[Phase, ...] = ("grasp", "carry", "hold")
@@ -192,17 +193,54 @@ class Reach:
         return hi
 
 
+@dataclass(frozen=True)
+class Hurdle:
+    """A wall the carry must pass over, in the hand's coordinates: the hand keeps at least
+    ``min_z`` (base z) while it is over ``wall``'s footprint grown by ``grow`` (what the hand
+    holds reaches that far beyond it)."""
+
+    wall: Wall
+    min_z: float
+    grow: float = 0.0
+
+
+# How far over a wall's top a person carries a block (m, bottom of the block): "a few cm",
+# more than the ~1 cm their hand strays at speed (MotorNoise).
+WALL_CLEARANCE = (0.03, 0.06)
+HURDLE_ARC = 0.3  # of the usual carry's arc, over a wall
+
+
+def hurdle_lift(grasp: np.ndarray, place: np.ndarray, arc: float, hurdle: Hurdle) -> float:
+    """The least lift (m) of the carry ``grasp`` + lift -> ``place`` + lift, bowed by ``arc``
+    (the carry segment of :func:`plan_segments`), that keeps the hand above ``hurdle.min_z``
+    over the wall; 0 when the carry's line misses the wall."""
+    span = hurdle.wall.crossing(grasp, place, hurdle.grow)
+    if span is None:
+        return 0.0
+    u = np.linspace(span[0], span[1], 33)
+    z = grasp[2] + (place[2] - grasp[2]) * u + arc * 4 * u * (1 - u)
+    return max(0.0, float(np.max(hurdle.min_z - z)))
+
+
 def plan_segments(person: Person, rest: np.ndarray, grasp: np.ndarray, place: np.ndarray,
                   rng: np.random.Generator, tol: Tolerances = Tolerances(),
-                  speed: float | None = None) -> tuple[list[Segment], dict[str, float]]:
+                  speed: float | None = None, hurdle: Hurdle | None = None
+                  ) -> tuple[list[Segment], dict[str, float]]:
     """The hand's segments from ``rest`` to the ``grasp`` hand position, the block carried to
-    ``place``, back to ``rest``; and the events (contact excepted, which depends on where the
-    block is): grasp (hand closes), lift, placed, release (hand opens), in demonstration time."""
+    ``place`` (lifted high enough to pass over ``hurdle``'s wall, if one), back to ``rest``;
+    and the events (contact excepted, which depends on where the block is): grasp (hand
+    closes), lift, placed, release (hand opens), in demonstration time."""
     v = person.speed if speed is None else speed
     v *= float(rng.uniform(0.9, 1.1))  # no two repetitions alike
     up = np.array([0.0, 0.0, 1.0])
     lift_h = float(rng.uniform(0.05, 0.08))
     arc = float(rng.uniform(0.04, 0.09))
+    if hurdle is not None:
+        # Over a wall people lift straight up until the block clears it and carry it across
+        # almost level (a full arc on top would peak a hand's breadth above the wall): the
+        # usual lift, or more if the wall asks for it.
+        arc *= HURDLE_ARC
+        lift_h = max(lift_h, hurdle_lift(grasp, place, arc, hurdle))
     grasp_pause, release_pause = (p * float(rng.uniform(0.85, 1.15)) for p in person.pauses)
     lifted, above = grasp + lift_h * up, place + lift_h * up
     moves: list[tuple[Phase, np.ndarray, np.ndarray, float, float | None]] = [

@@ -20,13 +20,15 @@ from sim_bridge.human.arm import ArmAngles, ArmFrame, ArmLengths, forward_kinema
 from sim_bridge.human.body import ARM_CHAIN, Person, Stance, shoulder_of, trunk, trunk_frame
 from sim_bridge.human.motion import (
     GRASPING_PHASES,
+    WALL_CLEARANCE,
     DemoPlan,
+    Hurdle,
     MotorNoise,
     Phase,
     Reach,
     plan_segments,
 )
-from sim_bridge.human.scene import BLOCK_HALF_HEIGHT, STACK_HEIGHT, Scene
+from sim_bridge.human.scene import BLOCK_HALF_HEIGHT, STACK_HEIGHT, Scene, Wall
 from sim_bridge.kinect_noise import DROP_RATE, KinectNoise
 from sim_bridge.teacher_frames import DemoTruth, TeacherFrame
 
@@ -34,6 +36,9 @@ J = JOINT_INDEX
 KINECT_FROM_OPTICAL = np.diag([-1.0, -1.0, 1.0])
 # The idle arm hangs relaxed beside the body, elbow a little bent.
 IDLE_ARM = ArmAngles(math.radians(10), math.radians(8), 0.0, math.radians(30))
+# The held block reaches this far from its centre in any direction on the table (half its
+# 60 x 30 mm diagonal): how far beyond a wall's footprint it must already be clear.
+BLOCK_REACH = math.hypot(0.03, 0.015)
 
 
 @dataclass(frozen=True)
@@ -201,10 +206,23 @@ class HumanTeacher:
         offset = self.block_offset(stance)
         rest = self.rest_hand(block, stance)
         segs, events = plan_segments(person, rest, block - offset, placed - offset, rng,
-                                     speed=person.speed * person.pace * self.watcher.speed_gain)
+                                     speed=person.speed * person.pace * self.watcher.speed_gain,
+                                     hurdle=self._hurdle(cfg.scene.wall, offset, rng))
         total = segs[-1].t1
         noise = MotorNoise(rng, total, person.motor_noise if cfg.noise else 0.0)
         return DemoPlan(index, t_start, segs, block, placed, stance, noise, events)
+
+    @staticmethod
+    def _hurdle(wall: Wall | None, offset: np.ndarray, rng: np.random.Generator
+                ) -> Hurdle | None:
+        """The person's wall as the hand must pass it (the block is ``offset`` from the
+        hand), with the few cm they keep over it this time; None without a wall."""
+        if wall is None:
+            return None
+        clearance = float(rng.uniform(*WALL_CLEARANCE))
+        hand_wall = Wall(tuple(np.asarray(wall.center) - offset), wall.half_size, wall.yaw)
+        min_z = wall.top + clearance + BLOCK_HALF_HEIGHT - float(offset[2])
+        return Hurdle(hand_wall, min_z, BLOCK_REACH)
 
     def demo_start(self, index: int) -> float:
         return self.plan(index).t_start

@@ -28,7 +28,7 @@ from protocol.messages import ExecutorGoal, SimTruth
 from services.executor.node import ExecutorConfig, ExecutorNode
 from services.perception.node import PerceptionNode
 from services.runtime import BusConfig, Node
-from sim_bridge.scene import MODELS_DIR, SCENES
+from sim_bridge.scene import MODELS_DIR
 from tests.helpers import REPO, running, until
 
 STEPS = ["locate", "approach", "descend", "grasp", "lift", "transport", "align", "insert",
@@ -36,9 +36,9 @@ STEPS = ["locate", "approach", "descend", "grasp", "lift", "transport", "align",
 
 
 def seated_height() -> float:
-    """A's centre over B's when seated, from scene_assembly.xml: A's wall bottoms rest on
-    B's top face (the studs are shorter than the cavity is deep)."""
-    root = ET.parse(MODELS_DIR / SCENES["assembly"]).getroot()
+    """A's centre over B's when seated, from bricks.xml (the assembly scene's bricks): A's
+    wall bottoms rest on B's top face (the studs are shorter than the cavity is deep)."""
+    root = ET.parse(MODELS_DIR / "bricks.xml").getroot()
 
     def geom(name: str) -> tuple[float, float]:
         g = root.find(f".//geom[@name='{name}']")
