@@ -49,9 +49,21 @@ from services.runtime.supervisor import (
     stop_all,
 )
 
+# The transport result's figures a summary keeps (services/executor/place.py transport()).
+TRANSPORT_FIGURES = ("min_clearance_mm", "path_length_mm", "move_s", "out_of_range",
+                     "baseline_would_touch", "learned_refused", "min_jerk_refused")
 SPARE_DEMOS = 2  # demonstrations the teacher gives beyond those asked for
 TEACH_VIDEO = "teaching.mp4"  # --teach-video: the teaching phase, person and robot
 DEMO_SESSION = session_file("demo")  # what lfd demo and lfd eval run beyond the nodes' defaults
+# --scene: the reproduction scene -> the teaching scene, and the objects perception looks for
+# in both (the obstacle scenes' wall is green; the executor's world model takes "obstacle").
+SCENES = {
+    "assembly": ("teach", ["block_a:red", "block_b:blue"]),
+    "obstacle": ("obstacle_teach", ["block_a:red", "block_b:blue", "obstacle:green"]),
+}
+
+SKILLS = ("joint", "tp")  # --skill: the learner's and the executor's skill_kind
+TRANSPORTS = ("learned", "min_jerk")  # --transport: the executor's transport
 
 
 @dataclass
@@ -65,10 +77,24 @@ class DemoOptions:
     video: bool = True
     teacher: str = "human"  # the teacher node's model: human or robot_inverse (a test tool)
     teach_video: bool = False  # also film the teaching (teaching.mp4 beside reproduction.mp4)
+    scene: str = "assembly"  # the reproduction scene (SCENES): assembly, or obstacle (a wall between A and B)
+    skill: str = "joint"  # the learned skill transport runs: joint (thesis) or tp (task-parameterised)
+    transport: str = "learned"  # learned, or min_jerk (the baseline: the skill not used)
     nodes_log: Path = field(init=False)
 
     def __post_init__(self) -> None:
+        if self.scene not in SCENES:
+            raise ValueError(f"scene must be one of {', '.join(SCENES)}, got {self.scene!r}")
+        if self.skill not in SKILLS:
+            raise ValueError(f"skill must be one of {', '.join(SKILLS)}, got {self.skill!r}")
+        if self.transport not in TRANSPORTS:
+            raise ValueError(f"transport must be one of {', '.join(TRANSPORTS)}, "
+                             f"got {self.transport!r}")
         self.nodes_log = self.out / "logs"
+
+    @property
+    def teach_scene(self) -> str:
+        return SCENES[self.scene][0]
 
 
 def _yaw(q: list[float]) -> float:
@@ -258,9 +284,9 @@ class Demo:
         args = ["--scene", scene, "--seed", str(seed)]
         if self.opt.fast:
             args += ["--fast", "true"]
-        if self.opt.video and scene == "assembly":
+        if self.opt.video and scene == self.opt.scene:
             args += ["--video-path", str(self.opt.out / self.video_name(seed))]
-        if self.opt.teach_video and scene == "teach":
+        if self.opt.teach_video and scene == self.opt.teach_scene:
             args += ["--video-path", str(self.opt.out / TEACH_VIDEO)]
         for name, value in extra.items():
             args += [f"--{name.replace('_', '-')}", value]
@@ -305,8 +331,11 @@ class Demo:
     def core_args(self, data: Path) -> dict[str, list[str]]:
         """The nodes both scenes share, with the flags of this run beyond common() (the
         rest of their settings is in deploy/sessions/demo.toml)."""
-        return {"perception": [], "executor": [],
-                "learner": ["--data-dir", str(data), "--seed", str(self.opt.seed)],
+        opt = self.opt
+        return {"perception": ["--objects", ",".join(SCENES[opt.scene][1])],
+                "executor": ["--skill-kind", opt.skill, "--transport", opt.transport],
+                "learner": ["--data-dir", str(data), "--seed", str(opt.seed),
+                            "--skill-kind", opt.skill],
                 "sequencer": ["--machine.demos-to-learn", str(self.opt.demos)]}
 
     def teacher_args(self) -> list[str]:
@@ -314,7 +343,7 @@ class Demo:
         the segmenter discards, tracking lost behind the arm, must not leave the run
         waiting; the teacher stops once learning is done)."""
         return ["--model", self.opt.teacher, "--demos", str(self.opt.demos + SPARE_DEMOS),
-                "--seed", str(self.opt.seed)]
+                "--seed", str(self.opt.seed), "--scene", self.opt.teach_scene]
 
     def start_core(self, data: Path) -> None:
         """The nodes both scenes share: perception, executor, learner, sequencer."""
@@ -326,7 +355,7 @@ class Demo:
         """Teach on scene_teach until the sequencer has learned; "" or the failure's cause.
         Leaves the teacher and the simulator stopped."""
         opt = self.opt
-        self.start("sim_bridge", *self.sim_args("teach", opt.seed))
+        self.start("sim_bridge", *self.sim_args(opt.teach_scene, opt.seed))
         self.start("smoother")
         self.start("mapper")
         self.start("teacher", *self.teacher_args())
@@ -344,12 +373,14 @@ class Demo:
         the learned skill once; (ok, cause). The simulator keeps running for the truth."""
         self.stop("sim_bridge")
         restarted = time.monotonic()
-        self.start("sim_bridge", *self.sim_args("assembly", seed, **sim))
+        self.start("sim_bridge", *self.sim_args(self.opt.scene, seed, **sim))
         missing = watcher.wait_alive({"sim_bridge", *self.children}, 60)
         if missing:
             return False, f"nodes not alive for reproduction: {', '.join(sorted(missing))}"
-        if not watcher.wait_objects({"block_a", "block_b"}, restarted, 60):
-            return False, "perception did not see blocks A and B on the assembly table"
+        labels = {entry.split(":")[0] for entry in SCENES[self.opt.scene][1]}
+        if not watcher.wait_objects(labels, restarted, 60):
+            return False, (f"perception did not see {', '.join(sorted(labels))} on the "
+                           f"{self.opt.scene} table")
         late = watcher.wait_receiving(["executor"], watcher.keys.joint_states, 30)
         if late:
             return False, f"{', '.join(late)} not receiving the restarted simulator"
@@ -409,9 +440,22 @@ class Demo:
         self.summary["transport_path"] = transport.path if transport is not None else None
         self.summary["transport_reason"] = (transport.path_reason if transport is not None
                                             else "no transport result received")
+        # The carry's figures: its clearance by the world check, length, time, and whether
+        # the layout lay outside what the demonstrations covered.
+        self.summary["transport_detail"] = ({k: transport.detail[k] for k in TRANSPORT_FIGURES
+                                             if k in transport.detail}
+                                            if transport is not None else {})
         if truth is None:
             self.summary["cause_truth"] = "no ground truth received"
             return
+        if truth.obstacle is not None:  # what touched the wall, by ground truth
+            o = truth.obstacle
+            self.summary["obstacle"] = {
+                "contact_samples": dict(o.contact_samples), "sample_s": o.sample_s,
+                "max_penetration_mm": round(o.max_penetration * 1e3, 2),
+                "max_force_n": round(o.max_force, 2),
+                "min_clearance_mm": (None if o.min_clearance is None
+                                     else round(o.min_clearance * 1e3, 1))}
         poses = {o.name: np.array(o.position) for o in truth.objects}
         a, b = poses.get("block_a"), poses.get("block_b")
         if a is None or b is None:
@@ -505,7 +549,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     exit_on_sigterm()  # a killed run still stops the nodes it started
     opt = DemoOptions(out=Path(args.out), demos=args.demos, seed=args.seed, fast=args.fast,
                       port=run_port(args.port), timeout_s=args.timeout, video=not args.no_video,
-                      teacher=args.teacher.replace("-", "_"), teach_video=args.teach_video)
+                      teacher=args.teacher.replace("-", "_"), teach_video=args.teach_video,
+                      scene=args.scene, skill=args.skill,
+                      transport=args.transport.replace("-", "_"))
     return Demo(opt).run()
 
 
@@ -523,4 +569,20 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="who teaches: human (the default) or robot-inverse (a test tool)")
     p.add_argument("--teach-video", action="store_true",
                    help=f"also film the teaching to {TEACH_VIDEO} (person and robot)")
+    add_run_flags(p)
     p.set_defaults(func=cmd_demo)
+
+
+def add_run_flags(p: argparse.ArgumentParser) -> None:
+    """``--scene``, ``--skill`` and ``--transport``, shared by ``lfd demo`` and ``lfd eval``."""
+    p.add_argument("--scene", choices=sorted(SCENES), default="assembly",
+                   help="reproduce on the assembly table (default) or with a wall between A "
+                        "and B (obstacle; taught in obstacle_teach, the person carrying over "
+                        "their own wall)")
+    p.add_argument("--skill", choices=SKILLS, default="joint",
+                   help="the learned skill the carry runs: joint (the thesis's joint-space "
+                        "GMM/GMR, retargeted; default) or tp (task-parameterised in the frames "
+                        "of A and B, IK back to joints)")
+    p.add_argument("--transport", choices=("learned", "min-jerk"), default="learned",
+                   help="learned (default), or min-jerk: the baseline, a min-jerk joint carry "
+                        "whatever was learned, its world check reported but not enforced")

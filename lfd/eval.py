@@ -18,7 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-from lfd.demo import Demo, DemoOptions, Watcher, run_port
+from lfd.demo import Demo, DemoOptions, Watcher, add_run_flags, run_port
 from lfd.teach import TEACHER_CHOICES
 from services.runtime import open_session
 from services.runtime.supervisor import exit_on_sigterm, stop_all
@@ -93,6 +93,8 @@ class Eval(Demo):
                 "pre_insert": self.summary.get("pre_insert", {}),
                 "transport_path": self.summary.get("transport_path"),
                 "transport_reason": self.summary.get("transport_reason", ""),
+                "transport_detail": self.summary.get("transport_detail", {}),
+                "obstacle": self.summary.get("obstacle"),
                 "time_s": round(time.monotonic() - t0, 1), "cause": "" if ok and seated else cause}
 
     def success_rate(self) -> float:
@@ -101,9 +103,11 @@ class Eval(Demo):
     def write_results(self) -> None:
         path = self.opt.out / "results.json"
         taught_by = f"model {self.model_dir}" if self.model_dir else self.opt.teacher
+        opt = self.opt
         path.write_text(json.dumps({"trials": self.results, "success_rate": self.success_rate(),
-                                    "n_trials": len(self.results), "taught_by": taught_by},
-                                   indent=1))
+                                    "n_trials": len(self.results), "taught_by": taught_by,
+                                    "scene": opt.scene, "skill": opt.skill,
+                                    "transport": opt.transport}, indent=1))
 
     @staticmethod
     def print_row(r: dict) -> None:
@@ -118,25 +122,72 @@ class Eval(Demo):
         ok = [r for r in self.results if r["success"]]
         forces = [r["peak_force_n"] for r in ok if r["peak_force_n"] is not None]
         # "before press": what alignment left (truth, B's frame): x, y (mm) and yaw (deg).
+        # carry: the world check's clearance of the plan that ran, its length and time;
+        # wall: ground-truth contact time with the obstacle and the nearest approach to it.
         print(f"\n{'seed':>6s} {'result':8s} {'peak N':>7s} {'align mm':>9s} "
-              f"{'before press x/y mm, yaw deg':>29s} {'time s':>7s} {'transport':9s}  cause")
+              f"{'before press x/y mm, yaw deg':>29s} {'carry clear/len mm, s':>22s} "
+              f"{'wall contact s/clear mm':>24s} {'time s':>7s} {'transport':12s}  cause")
         for r in self.results:
             force = "-" if r["peak_force_n"] is None else f"{r['peak_force_n']:.1f}"
             align = "-" if r["alignment_error_mm"] is None else f"{r['alignment_error_mm']:.2f}"
             pre = r.get("pre_insert") or {}
             before = (f"{pre['x_mm']:+6.2f} {pre['y_mm']:+6.2f} {pre['yaw_deg']:+6.2f}"
                       if pre else "-")
+            path = (r.get("transport_path") or "-") + ("*" if out_of_range(r) else "")
             print(f"{r['seed']:6d} {'seated' if r['success'] else 'failed':8s} {force:>7s} "
-                  f"{align:>9s} {before:>29s} {r['time_s']:7.1f} "
-                  f"{r.get('transport_path') or '-':9s}  {r['cause']}")
+                  f"{align:>9s} {before:>29s} {carry_text(r):>22s} {wall_text(r):>24s} "
+                  f"{r['time_s']:7.1f} {path:12s}  {r['cause']}")
         fallbacks = [r for r in self.results if r.get("transport_path") != "learned"]
         if fallbacks:
             print(f"\ntransport not on the learned trajectory in {len(fallbacks)}/{n}: "
                   + "; ".join(f"seed {r['seed']}: {transport_text(r)}" for r in fallbacks))
+        outside = [r for r in self.results if out_of_range(r)]
+        if outside:  # counted apart: the skill was asked for more than it was shown
+            seated_out = sum(r["success"] for r in outside)
+            print(f"\n* out of the demonstrated range in {len(outside)}/{n} trials "
+                  f"(seated {seated_out}): " + ", ".join(str(r["seed"]) for r in outside)
+                  + f"; within it: seated {len(ok) - seated_out}/{n - len(outside)}")
+        touched = [r for r in self.results if wall_contact_s(r)]
+        if any(r.get("obstacle") is not None for r in self.results):
+            print(f"\nobstacle touched in {len(touched)}/{n} trials"
+                  + (": " + ", ".join(str(r["seed"]) for r in touched) if touched else ""))
+        forces_sorted = sorted(forces)
+        p95 = forces_sorted[min(len(forces_sorted) - 1, int(0.95 * len(forces_sorted)))] \
+            if forces else None
         print(f"\nsuccess rate {len(ok)}/{n} = {self.success_rate():.0%}"
               + (f"; peak force in successful trials max {max(forces):.1f} N, "
-                 f"mean {sum(forces) / len(forces):.1f} N" if forces else ""))
+                 f"p95 {p95:.1f} N, mean {sum(forces) / len(forces):.1f} N" if forces else ""))
         print(f"results in {self.opt.out / 'results.json'}")
+
+
+def out_of_range(r: dict) -> bool:
+    """Whether the trial's layout lay outside what the demonstrations covered."""
+    return bool((r.get("transport_detail") or {}).get("out_of_range"))
+
+
+def wall_contact_s(r: dict) -> float:
+    """Seconds (sim time, ground truth) the robot or a block touched the obstacle."""
+    o = r.get("obstacle") or {}
+    return sum(o.get("contact_samples", {}).values()) * o.get("sample_s", 0.0)
+
+
+def carry_text(r: dict) -> str:
+    """The carry's clearance (world check), length (mm) and time (s), or "-"."""
+    d = r.get("transport_detail") or {}
+    if "move_s" not in d:
+        return "-"
+    clear = d.get("min_clearance_mm")
+    return (f"{'-' if clear is None else f'{clear:.0f}'}/{d.get('path_length_mm', 0):.0f}, "
+            f"{d['move_s']:.1f}")
+
+
+def wall_text(r: dict) -> str:
+    """Contact time with the obstacle (s) and the nearest approach (mm), or "-"."""
+    o = r.get("obstacle")
+    if o is None:
+        return "-"
+    clear = o.get("min_clearance_mm")
+    return f"{wall_contact_s(r):.2f}/{'-' if clear is None else f'{clear:.0f}'}"
 
 
 def transport_text(r: dict) -> str:
@@ -155,7 +206,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         return 2
     opt = DemoOptions(out=Path(args.out), demos=args.demos, seed=args.seed, fast=not args.real_time,
                       port=run_port(args.port), timeout_s=args.timeout, video=args.video,
-                      teacher=args.teacher.replace("-", "_"))
+                      teacher=args.teacher.replace("-", "_"), scene=args.scene,
+                      skill=args.skill, transport=args.transport.replace("-", "_"))
     return Eval(opt, args.trials, Path(args.model) if args.model else None).run()
 
 
@@ -174,4 +226,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--teacher", choices=TEACHER_CHOICES, default="human",
                    help="who teaches when there is no --model: human (the default) or "
                         "robot-inverse (a test tool)")
+    add_run_flags(p)
     p.set_defaults(func=cmd_eval)

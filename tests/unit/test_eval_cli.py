@@ -120,3 +120,54 @@ def test_eval_passes_the_teacher_on_and_a_reused_model_says_so(tmp_path) -> None
     ev = Eval(DemoOptions(out=tmp_path, teacher="human"), trials=1, model_dir=tmp_path / "m")
     ev.write_results()
     assert json.loads((tmp_path / "results.json").read_text())["taught_by"] == f"model {tmp_path / 'm'}"
+
+
+def test_eval_counts_out_of_range_trials_apart_and_reports_the_wall(tmp_path, capsys) -> None:
+    """A trial whose layout lay outside the demonstrated range is marked and counted apart;
+    ground-truth contact with the wall and the carry's figures reach results.json and the
+    table."""
+    import json
+
+    from lfd.demo import DemoOptions
+    from lfd.eval import Eval
+    from protocol.messages import ExecutorResult, ObjectPose, ObstacleTruth, SimTruth
+
+    ev = Eval(DemoOptions(out=tmp_path, scene="obstacle", skill="tp"), trials=2, model_dir=None)
+    outside = {7: 0.0, 8: 1.0}
+
+    def reproduce(watcher, seed, **sim):
+        watcher.transport = ExecutorResult(
+            goal_id=str(seed), action="transport", success=True, path="learned",
+            path_reason="learned (tp): hand path reproduced for this layout",
+            detail={"min_clearance_mm": 31.0, "path_length_mm": 512.0, "move_s": 8.0,
+                    "out_of_range": outside[seed], "tcp_error_mm": 0.2})
+        watcher.last_truth = SimTruth(
+            objects=[ObjectPose(name="block_a", position=[0.7, -0.3, 0.025],
+                                orientation=[1.0, 0.0, 0.0, 0.0]),
+                     ObjectPose(name="block_b", position=[0.7, -0.3, 0.0],
+                                orientation=[1.0, 0.0, 0.0, 0.0])],
+            obstacle=ObstacleTruth(contact_samples={"robot": 5} if seed == 8 else {},
+                                   sample_s=0.02, min_clearance=0.0 if seed == 8 else 0.042))
+        return True, ""
+
+    ev.reproduce = reproduce
+    watcher = fake_watcher(None)
+    for seed in outside:
+        ev.results.append(ev.trial(watcher, seed))
+    ev.write_results()
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert (results["scene"], results["skill"], results["transport"]) == \
+        ("obstacle", "tp", "learned")
+    t7, t8 = results["trials"]
+    assert t7["success"] and t8["success"]
+    assert t7["transport_detail"] == {"min_clearance_mm": 31.0, "path_length_mm": 512.0,
+                                      "move_s": 8.0, "out_of_range": 0.0}
+    assert t8["obstacle"]["contact_samples"] == {"robot": 5}
+    assert t7["obstacle"]["min_clearance_mm"] == 42.0
+    ev.print_table()
+    out = capsys.readouterr().out
+    assert "* out of the demonstrated range in 1/2 trials (seated 1): 8; within it: " \
+           "seated 1/1" in out
+    assert "obstacle touched in 1/2 trials: 8" in out
+    row8 = next(line for line in out.splitlines() if line.startswith("     8 "))
+    assert "learned*" in row8 and "0.10/0" in row8 and "31/512, 8.0" in row8
