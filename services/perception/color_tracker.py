@@ -75,6 +75,7 @@ class ColorSpec:
     max_objects: int = 1  # the largest blobs kept, largest first
     min_area_px: float = 8.0  # smaller blobs are noise
     block_height: float = 0.0  # m; > 0: report the centre, half this below the seen top
+    depth_tolerance: float | None = None  # m; this label's, instead of the tracker's (an object seen end-on over more depth than a block: the obstacle wall)
 
     def __post_init__(self) -> None:
         if not self.label:
@@ -88,6 +89,9 @@ class ColorSpec:
             raise ValueError(f"ColorSpec {self.label!r}: max_objects and min_area_px must be >= 1")
         if not (math.isfinite(self.block_height) and 0.0 <= self.block_height < 1.0):
             raise ValueError(f"ColorSpec {self.label!r}: block_height must be in [0, 1) m")
+        if self.depth_tolerance is not None and not (
+                math.isfinite(self.depth_tolerance) and self.depth_tolerance > 0.0):
+            raise ValueError(f"ColorSpec {self.label!r}: depth_tolerance must be > 0 m")
 
     @classmethod
     def preset(cls, label: str, color: str, **kw: float) -> ColorSpec:
@@ -106,10 +110,10 @@ class TrackerConfig:
     # 1.2 m are only ~5 px wide at 320x240, so opening would eat them)
     min_depth: float = 0.05  # m; nearer depth readings are invalid
     max_depth: float = 8.0  # m; farther readings are invalid (a renderer's far plane, no return)
-    # 0.15 m: the obstacle scene's 16 cm wall, seen end-on, spans more depth than 0.05 m let
-    # through, and the trimmed footprint put it up to 9 mm off (0.9 mm at 0.15 m, 20 eval
-    # layouts); the blocks' errors did not change at all (40 layouts, seeds 100-139).
-    depth_tolerance: float = 0.15  # m; blob pixels farther than this from the median depth drop
+    # 0.05 m: an edge pixel whose depth is the table 5-10 cm behind a block is dropped (at
+    # 0.15 m one such pixel stretched B to 74 mm and put it 7 mm off: eval seed 2019). A
+    # larger object gets its own (ColorSpec.depth_tolerance).
+    depth_tolerance: float = 0.05  # m; blob pixels farther than this from the median depth drop
     min_valid_fraction: float = 0.5  # of a blob's pixels need valid depth, else no detection
     min_valid_px: int = 4  # and at least this many
     height_bin: float = 0.003  # m; histogram bin for finding the top face's height
@@ -222,7 +226,8 @@ def locate_blob(blob: Blob, depth: np.ndarray, intr: Intrinsics, cam_position: n
     if valid.sum() < max(config.min_valid_px, config.min_valid_fraction * rows.size):
         return None
     med = float(np.median(d[valid]))
-    valid &= np.abs(d - med) <= config.depth_tolerance
+    tolerance = spec.depth_tolerance if spec.depth_tolerance is not None else config.depth_tolerance
+    valid &= np.abs(d - med) <= tolerance
     n_valid = int(valid.sum())
     if n_valid < max(config.min_valid_px, config.min_valid_fraction * rows.size):
         return None

@@ -27,6 +27,9 @@ class PerceptionConfig(NodeConfig):
     objects: list[str] = field(default_factory=lambda: ["block_a:red", "block_b:blue"])  # label:colour pairs (colour from the presets red, blue, green, yellow or from colors)
     colors: dict[str, list[list[int]]] = field(default_factory=dict)  # extra or replaced colours: name -> HSV boxes [h_lo, s_lo, v_lo, h_hi, s_hi, v_hi] (H 0-180)
     block_height: float = 0.025  # m; report block centres, half this below the seen top face (0: the top face)
+    # The obstacle wall (16 cm) seen end-on spans more depth than a block: at the tracker's
+    # 0.05 m it lost pixels and was located up to 9.4 mm off; 0.9 mm at 0.15 m (20 layouts).
+    depth_tolerance_by_label: dict[str, float] = field(default_factory=lambda: {"obstacle": 0.15})  # m; a label's own depth window (blob pixels farther from its median depth drop), instead of the tracker's 0.05 m
     max_objects: int = 1  # blobs reported per label, largest first
     min_area_px: float = 8.0  # smaller blobs are noise
     close_px: int = 3  # morphological close kernel (px); <= 1 = off
@@ -58,7 +61,8 @@ class PerceptionConfig(NodeConfig):
                 raise ValueError(f"objects: label {label!r} given twice")
             labels.add(label)
             out.append(ColorSpec(label, palette[color], max_objects=self.max_objects,
-                                 min_area_px=self.min_area_px, block_height=self.block_height))
+                                 min_area_px=self.min_area_px, block_height=self.block_height,
+                                 depth_tolerance=self.depth_tolerance_by_label.get(label)))
         if not out:
             raise ValueError("objects must name at least one label:colour")
         return out

@@ -14,6 +14,7 @@ from protocol.cameras import Intrinsics, matrix_to_quat, project
 from services.perception.color_tracker import (
     COLOR_PRESETS,
     ColorSpec,
+    Detection,
     TrackerConfig,
     top_height,
     track,
@@ -248,3 +249,31 @@ def test_spec_and_config_validation() -> None:
         TrackerConfig(min_depth=2.0, max_depth=1.0)
     with pytest.raises(ValueError, match="min_valid_fraction"):
         TrackerConfig(min_valid_fraction=0.0)
+
+
+def test_a_table_pixel_behind_a_block_edge_does_not_stretch_it() -> None:
+    """Eval seed 2019: B near the far edge of the layout; one blue edge pixel whose depth is
+    the table behind B. With the tracker's 0.05 m depth window it is dropped and B is located
+    within a millimetre; a label given a wide window (0.15 m, meant for the obstacle wall)
+    lets it in and B comes out 7 mm long and off."""
+    from sim_bridge.scene import named_layout
+
+    sim = Simulator("assembly", seed=2019)
+    sim.reset(2019, named_layout("eval", list(sim.objects.free_objects)))
+    truth = sim.object_poses()["block_b"].position
+    info = sim.camera_info("head_camera", 480, 360)
+    rgb, depth = sim.render("head_camera", 480, 360, depth=True)
+    sim.close()
+
+    def b(tolerance: float | None) -> Detection:
+        spec = ColorSpec.preset("block_b", "blue", block_height=0.025,
+                                depth_tolerance=tolerance)
+        (det,) = track(rgb, depth, info.intrinsics, info.position, info.quaternion, [spec])
+        return det
+
+    good, wide = b(None), b(0.15)
+    assert np.linalg.norm(good.position[:2] - truth[:2]) < 0.001
+    assert good.extra["length"] < 0.062
+    assert np.linalg.norm(wide.position[:2] - truth[:2]) > 0.005  # the failure this guards
+    with pytest.raises(ValueError, match="depth_tolerance must be > 0"):
+        ColorSpec.preset("x", "blue", depth_tolerance=0.0)

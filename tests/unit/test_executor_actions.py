@@ -383,18 +383,26 @@ def flat_carry(world: FakeWorld, actions: Actions, s: ActionSettings) -> Traject
                       times=traj.times, means=NDArray.of(means))
 
 
-@pytest.mark.parametrize("learned", [True, False], ids=["learned_hits", "none_received"])
-async def test_a_carry_into_an_obstacle_goes_over_the_top(learned: bool) -> None:
-    """The learned carry and the min-jerk move both go through a wall between A and B: both
-    refused, the over-the-top path runs, every command keeps the held brick over the wall,
-    and the task still ends with A seated on B."""
-    s = settings()
+async def holding_a_before_a_wall(s: ActionSettings
+                                  ) -> tuple[FakeWorld, ObjectDetection, Actions, list[str]]:
+    """A fake world with a wall between A and B, A picked and lifted: the world, the wall,
+    the actions and their log."""
     world = FakeWorld(s)
     wall = wall_between_a_and_b(world)
     world.others = [wall]
     logged: list[str] = []
     actions = Actions(world, s, log=logged.append)
     await run_sequence(world, actions, ["locate", "approach", "descend", "grasp", "lift"])
+    return world, wall, actions, logged
+
+
+@pytest.mark.parametrize("learned", [True, False], ids=["learned_hits", "none_received"])
+async def test_a_carry_into_an_obstacle_goes_over_the_top(learned: bool) -> None:
+    """The learned carry and the min-jerk move both go through a wall between A and B: both
+    refused, the over-the-top path runs, every command keeps the held brick over the wall,
+    and the task still ends with A seated on B."""
+    s = settings()
+    world, wall, actions, logged = await holding_a_before_a_wall(s)
     world.traj = flat_carry(world, actions, s) if learned else None
     before = len(world.sent)
     res = await actions.run(goal("transport"))
@@ -429,12 +437,7 @@ async def test_the_min_jerk_baseline_runs_through_the_wall_and_says_so() -> None
     result names the baseline, reports what the check found (not enforced) and the log says
     it. The commands do go through the wall: that is what the baseline measures."""
     s = settings(transport="min_jerk")
-    world = FakeWorld(s)
-    wall = wall_between_a_and_b(world)
-    world.others = [wall]
-    logged: list[str] = []
-    actions = Actions(world, s, log=logged.append)
-    await run_sequence(world, actions, ["locate", "approach", "descend", "grasp", "lift"])
+    world, wall, actions, logged = await holding_a_before_a_wall(s)
     world.traj = carry(world, actions, s)
     before = len(world.sent)
     res = await actions.run(goal("transport"))

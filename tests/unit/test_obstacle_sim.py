@@ -16,6 +16,7 @@ from protocol import codec  # noqa: E402
 from protocol.messages import ObstacleTruth, SimTruth  # noqa: E402
 from services.perception.color_tracker import ColorSpec, TrackerConfig, track  # noqa: E402
 from services.perception.grasps import fold_pi  # noqa: E402
+from services.perception.node import PerceptionConfig  # noqa: E402
 from sim_bridge.obstacle_truth import ROBOT, ObstacleWatch  # noqa: E402
 from sim_bridge.scene import OBSTACLE, OBSTACLE_SIZE, named_layout  # noqa: E402
 from sim_bridge.sim import Simulator  # noqa: E402
@@ -29,7 +30,8 @@ def _green(sim: Simulator) -> list:
     """Every green blob the head camera sees (up to 4), as perception locates them."""
     info = sim.camera_info("head_camera", 480, 360)
     rgb, depth = sim.render("head_camera", 480, 360, depth=True)
-    spec = ColorSpec.preset(OBSTACLE, "green", block_height=0.025, max_objects=4)
+    spec = ColorSpec.preset(OBSTACLE, "green", block_height=0.025, max_objects=4,
+                            depth_tolerance=PerceptionConfig().depth_tolerance_by_label[OBSTACLE])
     return track(rgb, depth, info.intrinsics, info.position, info.quaternion, [spec],
                  TrackerConfig())
 
