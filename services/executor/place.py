@@ -187,7 +187,7 @@ class PlaceActions(ActionsBase):
         """The carry planned from the learned skill and why it is used (the reason names the
         skill: "learned (tp)" or "learned (joint)"), or None and why not.
 
-        The layout (the carry's start -> the hand goal above B) is checked first against
+        The layout (the hand at the grasp -> the hand goal above B) is checked first against
         the range the demonstrations covered: outside it, the reason, the log and the
         detail (``out_of_range``) say so, and with ``out_of_range = "refuse"`` the transport
         fails before anything moves. With ``skill_kind = "tp"`` the learner's hand path for
@@ -215,17 +215,16 @@ class PlaceActions(ActionsBase):
         return plan, LEARNED_REASON + (f"; {plan.reason}" if plan.reason else "") + notes
 
     def _layout_hands(self, q_now: np.ndarray, q_goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The layout as the skill's frames see it: where the carry starts (the hand now,
-        after the lift) and ends (the hand goal above B), base frame.
-
-        The demonstrations' frames are their first and last samples: the hand as recording
-        started and stopped. The first sample is not the grasp of a robot-side A (the robot
-        followed a person's arm; nothing put it at A), so the start that corresponds is the
-        carry's own start, as the joint skill is retargeted from it too. Placing the grasp
-        frame at A's grasp height instead carried the block 5-14 mm over the wall (margin
-        10 mm: 4 of the first 17 obstacle trials refused, seeds 3000-3016)."""
-        hand = kinematics.fk_hand(self.s.arm, np.stack([q_now, q_goal]))[:, :3, 3]
-        return hand[0], hand[1]
+        """The layout as the demonstrations saw it: the hand at the grasp (over A as located,
+        at the grasp height; without A, below the hand by lift_height) and the hand goal
+        above B, base frame."""
+        s, a = self.s, self.memory.a
+        hand = kinematics.fk_hand(s.arm, np.stack([q_now, q_goal]))[:, :3, 3]
+        grasp = hand[0] - np.array([0.0, 0.0, s.lift_height])
+        if a is not None:
+            grasp = np.array([a.position[0], a.position[1],
+                              self._block_z(a) + s.grasp_offset_z + s.tcp_offset])
+        return grasp, hand[1]
 
     def _range_notes(self, traj: Trajectory, grasp: np.ndarray, place: np.ndarray) -> str:
         """The layout against the trajectory's demonstrated range: figures into the result's
