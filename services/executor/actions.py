@@ -14,10 +14,11 @@ checks every tick makes, holding, streaming joint plans, joint moves and straigh
 fresh detections). Every joint plan is checked against the world model (``world.py``: the
 table, the blocks, the obstacles perception sees) before its first command and refused
 with what it would touch (``path refused: ...``); only the guarded press, follow mode
-(its own table guard) and holds command without a plan. One module per compound state of the task adds its actions: ``follow``,
-``pick`` (locate, approach, descend, grasp, lift), ``place`` (transport, align, release,
-retreat) and ``insert`` (the guarded press and its search); ``goals.Actions`` puts them
-together and runs goals. Settings: ``settings.ActionSettings``.
+(its own table guard) and holds command without a plan. One module per compound state of
+the task adds its actions: ``follow``, ``pick`` (locate, approach, descend, grasp, lift),
+``place`` (transport, align, release, retreat) and ``insert`` (the guarded press and its
+search); ``goals.Actions`` puts them together and runs goals. Settings:
+``settings.ActionSettings``.
 """
 
 from __future__ import annotations

@@ -99,12 +99,32 @@ def min_jerk_duration(q0: np.ndarray, q1: np.ndarray, speed_fraction: float = 0.
 LINE_IK = ik.IKConfig(restarts=0)
 
 
-def _speed_factor(times: np.ndarray, q: np.ndarray, max_speed: np.ndarray) -> float:
+def speed_factor(times: np.ndarray, q: np.ndarray, max_speed: np.ndarray) -> float:
     """How much slower than planned the path must run to respect ``max_speed`` (>= 0)."""
     if len(times) < 2:
         return 0.0
     vel = np.abs(np.diff(q, axis=0)) / np.diff(times)[:, None]
     return float(np.max(vel / max_speed))
+
+
+def solve_down_path(arm: str, points: np.ndarray, yaws: np.ndarray, seed: np.ndarray,
+                    q_rest: np.ndarray, config: ik.IKConfig = LINE_IK
+                    ) -> tuple[np.ndarray, None] | tuple[None, tuple[int, str]]:
+    """Joints (T, 7) putting the hand at each of ``points`` (T, 3) with the gripper down at
+    ``yaws`` (T,), each solve seeded by the previous one (the first by ``seed``) so the arm
+    stays on one branch; a point that fails is tried once more with ``q_rest`` as the rest
+    posture and the IK's restarts. ``(q, None)``, or ``(None, (index, the IK's reason))`` for
+    the first point that stays unreachable."""
+    q = np.empty((len(points), N_JOINTS))
+    prev = seed
+    for k, (p, y) in enumerate(zip(points, yaws, strict=True)):
+        r = ik.solve_down(arm, p, float(y), prev, q_rest=prev, config=config)
+        if not r.ok:
+            r = ik.solve_down(arm, p, float(y), prev, q_rest=q_rest)
+        if not r.ok:
+            return None, (k, r.reason)
+        q[k] = prev = r.q
+    return q, None
 
 
 def cartesian_line(arm: str, q_start: np.ndarray, p_from: np.ndarray, p_to: np.ndarray,
@@ -136,19 +156,14 @@ def cartesian_line(arm: str, q_start: np.ndarray, p_from: np.ndarray, p_to: np.n
         times = _sample_times(duration, dt)
         s = min_jerk_s(times / duration)
         points = p_from + s[:, None] * (p_to - p_from)
-        q = np.empty((len(times), N_JOINTS))
-        prev = np.clip(q_start, LOWER, UPPER)
-        for k, p in enumerate(points):
-            r = ik.solve_down(arm, p, yaw, prev, q_rest=prev, config=config)
-            if not r.ok:
-                # Once more with the rest posture and restarts before refusing the line.
-                r = ik.solve_down(arm, p, yaw, prev, q_rest=q_start)
-            if not r.ok:
-                return Plan.refused(f"unreachable: line point {k}/{len(points) - 1} at "
-                                    f"{np.round(p, 3).tolist()}: {r.reason}")
-            q[k] = r.q
-            prev = r.q
-        factor = _speed_factor(times, q, limit)
+        q, failed = solve_down_path(arm, points, np.full(len(points), yaw),
+                                    np.clip(q_start, LOWER, UPPER), q_start, config)
+        if failed is not None:
+            k, why = failed
+            return Plan.refused(f"unreachable: line point {k}/{len(points) - 1} at "
+                                f"{np.round(points[k], 3).tolist()}: {why}")
+        assert q is not None
+        factor = speed_factor(times, q, limit)
         if factor <= 1.0 + 1e-9:
             return Plan(True, "", times, q, points)
         if factor * duration / max(1.875 * length / speed, dt) > max_slowdown:
@@ -257,7 +272,7 @@ def transport_plan(arm: str, learned: np.ndarray, times: np.ndarray, q_after_gra
         q[k] = r.q
         wrist = r.q[WRIST]
     t = times - times[0]
-    factor = _speed_factor(t, q, speed_fraction * MAX_SPEED)
+    factor = speed_factor(t, q, speed_fraction * MAX_SPEED)
     reason = ""
     if factor > max_slowdown:
         return Plan.refused(f"refused: transport needs joint speeds {factor:.1f}x the allowed "

@@ -64,24 +64,24 @@ class PlaceActions(ActionsBase):
         chosen: tuple[str, str, np.ndarray, np.ndarray, world.PlanCheck] | None = None
         if self.s.transport == MIN_JERK:
             chosen = await self._baseline(q_now, q_goal, detail)
-            plan = None
         else:
             plan, why = await self._learned_plan(traj, q_now, q_goal, yaw)
-        if plan is not None and traj is not None:
-            check = await self.check_path(plan.q, plan.times)
-            if check.ok:
-                chosen = (LEARNED, why, plan.times, plan.q, check)
-                detail["used_learned_trajectory"] = 1.0
-                learned_s = float(traj.times.numpy()[-1] - traj.times.numpy()[0])
-                detail["learned_s"] = round(learned_s, 3)
-            else:
-                # (logged with the fallback that replaces it: _transport_fallback)
-                why = f"{REFUSED}: {check.reason}; the refused plan: {why}"
-                detail["learned_clearance_mm"] = check.min_clearance_mm
-        if chosen is None:
-            if why.startswith(REFUSED):
-                detail["learned_refused"] = 1.0
-            chosen = await self._transport_fallback(why, q_now, q_goal, goal_tcp, yaw, detail)
+            if plan is not None and traj is not None:
+                check = await self.check_path(plan.q, plan.times)
+                if check.ok:
+                    chosen = (LEARNED, why, plan.times, plan.q, check)
+                    detail["used_learned_trajectory"] = 1.0
+                    learned_s = float(traj.times.numpy()[-1] - traj.times.numpy()[0])
+                    detail["learned_s"] = round(learned_s, 3)
+                else:
+                    # (logged with the fallback that replaces it: _transport_fallback)
+                    why = f"{REFUSED}: {check.reason}; the refused plan: {why}"
+                    detail["learned_clearance_mm"] = check.min_clearance_mm
+            if chosen is None:
+                if why.startswith(REFUSED):
+                    detail["learned_refused"] = 1.0
+                chosen = await self._transport_fallback(why, q_now, q_goal, goal_tcp, yaw,
+                                                        detail)
         path, why, times, q, check = chosen
         self.path_taken = (path, why)
         detail["min_clearance_mm"] = check.min_clearance_mm
@@ -90,12 +90,11 @@ class PlaceActions(ActionsBase):
             await self.move_joints(q[0], what="move to the transport's start")
         await self._run_plan(times, q, checked=True)
         detail["move_s"] = round(float(times[-1]), 3)
-        tcp = kinematics.fk_hand(self.s.arm, q)[:, :3, 3]  # the hand; the TCP is a shift of it
-        detail["path_length_mm"] = mm(float(np.linalg.norm(np.diff(tcp, axis=0), axis=1).sum()))
+        hand = kinematics.fk_hand(self.s.arm, q)[:, :3, 3]  # the TCP is this, tcp_offset down
+        detail["path_length_mm"] = mm(float(np.linalg.norm(np.diff(hand, axis=0), axis=1).sum()))
         if path == LEARNED:
             # Lowest point of A on the way, over B's stud tops (a path that sags is reported).
-            z_min = float((kinematics.fk_hand(self.s.arm, q)[:, 2, 3]).min()) - self.s.tcp_offset
-            detail["min_tcp_z"] = round(z_min, 4)
+            detail["min_tcp_z"] = round(float(hand[:, 2].min()) - self.s.tcp_offset, 4)
         self._check_holding("during transport")
         detail["tcp_error_mm"] = mm(float(np.linalg.norm(r.tcp() - goal_tcp)))
         return detail

@@ -90,19 +90,14 @@ def tp_plan(arm: str, times: np.ndarray, points: np.ndarray, q_start: np.ndarray
     s = motions.min_jerk_s(t / t[-1])
     yaw0 = kinematics.hand_yaw(start[:3, :3])
     yaws = yaw0 + s * ik.wrap_angle(yaw - yaw0)
-    q = np.empty((len(t), N_JOINTS))
-    prev = qa
-    for k, (p, y) in enumerate(zip(path, yaws, strict=True)):
-        r = ik.solve_down(arm, p, float(y), prev, q_rest=prev, config=config)
-        if not r.ok:  # once more with the rest posture and restarts, as a line does
-            r = ik.solve_down(arm, p, float(y), prev, q_rest=qa)
-        if not r.ok:
-            return motions.Plan.refused(
-                f"unreachable: hand path point {k}/{len(t) - 1} (t={t[k]:.2f} s) at "
-                f"{np.round(p, 3).tolist()}: {r.reason}")
-        q[k] = prev = r.q
-    vel = np.abs(np.diff(q, axis=0)) / np.diff(t)[:, None]
-    factor = float(np.max(vel / (speed_fraction * MAX_SPEED)))
+    q, failed = motions.solve_down_path(arm, path, yaws, qa, qa, config)
+    if failed is not None:
+        k, why = failed
+        return motions.Plan.refused(
+            f"unreachable: hand path point {k}/{len(t) - 1} (t={t[k]:.2f} s) at "
+            f"{np.round(path[k], 3).tolist()}: {why}")
+    assert q is not None
+    factor = motions.speed_factor(t, q, speed_fraction * MAX_SPEED)
     if factor > max_slowdown:
         return motions.Plan.refused(
             f"refused: hand path needs joint speeds {factor:.1f}x the allowed ones (an IK "
