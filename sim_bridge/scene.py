@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from protocol import workcell
+
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 SCENES: dict[str, str] = {
     "assembly": "scene_assembly.xml",
@@ -21,9 +23,8 @@ SCENES: dict[str, str] = {
     "obstacle": "scene_obstacle.xml",
     "obstacle_teach": "scene_obstacle_teach.xml",
 }
-OBSTACLE = "obstacle"  # the obstacle scenes' wall (a mocap body): between A and B in a layout
-# Its size (m): long x thick x tall, the box of obstacle.xml (half sizes 0.08 0.015 0.07).
-OBSTACLE_SIZE = (0.16, 0.03, 0.14)
+# The obstacle scenes' wall (a mocap body, between A and B in a layout): its name and size.
+OBSTACLE, OBSTACLE_SIZE = workcell.OBSTACLE, workcell.OBSTACLE_SIZE
 
 
 def resolve_scene(scene: str | os.PathLike[str]) -> Path:

@@ -1,9 +1,8 @@
 """The teaching scene (``scene_teach.xml``) as every synthetic teacher sees it, and the task
 it is asked to demonstrate: the head camera (the Kinect's viewpoint), the person's target
 block, the table and the floor, and :class:`Task` (carry block A onto block B with one robot
-arm); for ``scene_obstacle_teach.xml`` also the two walls (:class:`Wall`, :data:`OBSTACLE_TEACH`):
-the person's, which they carry their block over, and the robot's, which the robot's hand
-following them must clear. Pure facts, shared by the teachers and the teacher node; it imports
+arm); for ``scene_obstacle_teach.xml`` also the person's wall, which they carry their block
+over (:class:`Wall`, :data:`OBSTACLE_TEACH`). Pure facts, shared by the teachers and the teacher node; it imports
 no node package, so a teacher that must not depend on the mapper or the executor can use it."""
 
 from __future__ import annotations
@@ -14,13 +13,47 @@ from dataclasses import dataclass
 import numpy as np
 
 from protocol.baxter import ARMS
-from protocol.workcell import TABLE_Z  # noqa: F401 - the teach scene's table top, for its users
+from protocol.cameras import quat_to_matrix
+from protocol.workcell import (
+    OBSTACLE_SIZE,
+    TABLE_Z,  # noqa: F401 - the teach scene's table top, for its users
+)
+
+# Half sizes (long, thick, tall; m) of the obstacle scenes' wall.
+WALL_HALF_SIZE = (OBSTACLE_SIZE[0] / 2, OBSTACLE_SIZE[1] / 2, OBSTACLE_SIZE[2] / 2)
 
 # scene_teach.xml's head camera (optical frame: x right, y down, z forward) in the base frame,
 # as Simulator.camera_info("head_camera") reports it; the Kinect frame is this with x and y
 # negated.
 HEAD_CAMERA_POSITION = (0.12, 0.0, 1.05)
 HEAD_CAMERA_ORIENTATION = (0.29883605, -0.64085647, 0.64085647, -0.29883605)
+KINECT_FROM_OPTICAL = np.diag([-1.0, -1.0, 1.0])
+
+
+@dataclass(frozen=True, eq=False)  # arrays: compared by identity
+class KinectFrame:
+    """The Kinect's frame in the base frame: its ``origin`` and its axes (the columns of
+    ``rotation``), the head camera's optical frame with x and y negated."""
+
+    origin: np.ndarray
+    rotation: np.ndarray
+
+    @classmethod
+    def of(cls, camera_position: tuple[float, float, float],
+           camera_orientation: tuple[float, float, float, float]) -> KinectFrame:
+        """For a head camera at ``camera_position`` with the optical-frame quaternion
+        ``camera_orientation`` (w, x, y, z)."""
+        r_opt = quat_to_matrix(np.asarray(camera_orientation, dtype=float))
+        return cls(np.asarray(camera_position, dtype=float), r_opt @ KINECT_FROM_OPTICAL)
+
+    def to_kinect(self, p_base: np.ndarray) -> np.ndarray:
+        """Base-frame points (..., 3) in the Kinect frame."""
+        return (np.asarray(p_base) - self.origin) @ self.rotation
+
+    def to_base(self, p_kinect: np.ndarray) -> np.ndarray:
+        """Kinect-frame points (..., 3) in the base frame."""
+        return np.asarray(p_kinect) @ self.rotation.T + self.origin
+
 # scene_teach.xml's teacher_target (blue) block centre, base frame; the table top is at
 # z = -0.18 and the floor at z = -0.93.
 TEACHER_TARGET = (1.38, 0.15, -0.1675)
@@ -57,11 +90,11 @@ class Task:
 @dataclass(frozen=True)
 class Wall:
     """A box standing on the table, base frame: ``center`` (m), ``half_size`` (long, thick,
-    tall; m) and the ``yaw`` of its long side (rad). The obstacle scenes' walls are
-    obstacle.xml's box (half sizes 0.08, 0.015, 0.07)."""
+    tall; m) and the ``yaw`` of its long side (rad); by default the obstacle scenes' wall
+    (:data:`WALL_HALF_SIZE`)."""
 
     center: tuple[float, float, float]
-    half_size: tuple[float, float, float] = (0.08, 0.015, 0.07)
+    half_size: tuple[float, float, float] = WALL_HALF_SIZE
     yaw: float = 0.0
 
     def __post_init__(self) -> None:

@@ -118,8 +118,8 @@ class TeacherNodeConfig(NodeConfig):
         if self.scene not in TEACH_SCENES:
             raise ValueError(f"scene must be one of {', '.join(TEACH_SCENES)}, got {self.scene!r}")
         if self.scene == "obstacle_teach" and (self.model != "human" or self.arm != "right"):
-            # The walls stand for the right arm's carry; the robot-inverse teacher plans no
-            # carry over one.
+            # The person's wall stands across the right arm's carry; the robot-inverse teacher
+            # plans no carry over one.
             raise ValueError(f"scene obstacle_teach is taught by model human with the right "
                              f"arm, not model {self.model!r} with the {self.arm} arm")
         if (self.demos < 0 or self.pause_s < 0 or self.lead_in_s < 0 or self.clock_wait_s < 0

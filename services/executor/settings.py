@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, field
 
 from protocol.baxter import ARMS
+from protocol.workcell import OBSTACLE, OBSTACLE_SIZE
 from services.executor.press import PressSettings
 from services.executor.safety import SafetyLimits, TableGuard
 
@@ -86,7 +87,7 @@ class ActionSettings:
     plan_margin: float = 0.01  # m every planned path (transport, approach, lines, joint moves) keeps between the gripper, held block, wrist and forearm and the table, blocks and obstacles before its first command; closer is refused (world.py)
     plan_contact_zone: float = 0.05  # m of tool-point travel from a path's start (end) within which an object it starts (ends) touching is not checked until the path is clear of it (from when it last was): the descent onto A, the lift off the table, the align and press onto B, the retreat (world.py)
     plan_contact_depth: float = 0.01  # m a path may reach into an object it starts or ends touching (a brick part way onto B's studs, detection noise); deeper is refused
-    obstacle_sizes: dict[str, list[float]] = field(default_factory=lambda: {"obstacle": [0.16, 0.03, 0.14]})  # detection label -> [length along its yaw, width, height] (m) of a box standing on the table that planned paths keep clear of
+    obstacle_sizes: dict[str, list[float]] = field(default_factory=lambda: {OBSTACLE: list(OBSTACLE_SIZE)})  # detection label -> [length along its yaw, width, height] (m) of a box standing on the table that planned paths keep clear of
     over_top_clearance: float = 0.05  # m transport's last resort (learned and min-jerk refused) lifts the lowest point of the gripper or held block above the highest block or obstacle before crossing
 
     def __post_init__(self) -> None:

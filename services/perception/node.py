@@ -10,6 +10,7 @@ import numpy as np
 
 from protocol.cameras import Intrinsics
 from protocol.messages import CameraFrame, Header, ObjectDetection, ObjectDetections
+from protocol.workcell import OBSTACLE
 from services.perception.color_tracker import (
     COLOR_PRESETS,
     ColorSpec,
@@ -29,7 +30,7 @@ class PerceptionConfig(NodeConfig):
     block_height: float = 0.025  # m; report block centres, half this below the seen top face (0: the top face)
     # The obstacle wall (16 cm) seen end-on spans more depth than a block: at the tracker's
     # 0.05 m it lost pixels and was located up to 9.4 mm off; 0.9 mm at 0.15 m (20 layouts).
-    depth_tolerance_by_label: dict[str, float] = field(default_factory=lambda: {"obstacle": 0.15})  # m; a label's own depth window (blob pixels farther from its median depth drop), instead of the tracker's 0.05 m
+    depth_tolerance_by_label: dict[str, float] = field(default_factory=lambda: {OBSTACLE: 0.15})  # m; a label's own depth window (blob pixels farther from its median depth drop), instead of the tracker's 0.05 m
     max_objects: int = 1  # blobs reported per label, largest first
     min_area_px: float = 8.0  # smaller blobs are noise
     close_px: int = 3  # morphological close kernel (px); <= 1 = off

@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from protocol.baxter import ARMS
-from protocol.cameras import quat_to_matrix
 from protocol.kinect import JOINT_INDEX, N_JOINTS, TRACKED
 from sim_bridge.human.adapt import Adaptation, Watcher
 from sim_bridge.human.arm import ArmAngles, ArmFrame, ArmLengths, forward_kinematics, solve_arm
@@ -30,10 +29,10 @@ from sim_bridge.human.motion import (
 )
 from sim_bridge.human.scene import BLOCK_HALF_HEIGHT, STACK_HEIGHT, Scene, Wall
 from sim_bridge.kinect_noise import DROP_RATE, KinectNoise
+from sim_bridge.teach_scene import KinectFrame
 from sim_bridge.teacher_frames import DemoTruth, TeacherFrame
 
 J = JOINT_INDEX
-KINECT_FROM_OPTICAL = np.diag([-1.0, -1.0, 1.0])
 # The idle arm hangs relaxed beside the body, elbow a little bent.
 IDLE_ARM = ArmAngles(math.radians(10), math.radians(8), 0.0, math.radians(30))
 # The held block reaches this far from its centre in any direction on the table (half its
@@ -96,9 +95,7 @@ class HumanTeacher:
         self.person = cfg.person or Person.sample(np.random.default_rng([cfg.seed, 2]),
                                                   self.human_arm)
         self.lengths = ArmLengths.of(self.person.segments)
-        r_opt = quat_to_matrix(np.asarray(cfg.scene.camera_orientation, dtype=float))
-        self.kinect_rotation = r_opt @ KINECT_FROM_OPTICAL
-        self.kinect_origin = np.asarray(cfg.scene.camera_position, dtype=float)
+        self.kinect = KinectFrame.of(cfg.scene.camera_position, cfg.scene.camera_orientation)
         self.noise = KinectNoise(cfg, np.random.default_rng([cfg.seed, 1])) if cfg.noise \
             else None
         self._rng = np.random.default_rng([cfg.seed, 3])
@@ -116,10 +113,10 @@ class HumanTeacher:
 
     # ------------------------------------------------------------------ frames of reference
     def to_kinect(self, p_base: np.ndarray) -> np.ndarray:
-        return (np.asarray(p_base) - self.kinect_origin) @ self.kinect_rotation
+        return self.kinect.to_kinect(p_base)
 
     def to_base(self, p_kinect: np.ndarray) -> np.ndarray:
-        return np.asarray(p_kinect) @ self.kinect_rotation.T + self.kinect_origin
+        return self.kinect.to_base(p_kinect)
 
     # ------------------------------------------------------------------ where and how
     def _horizontal(self, stance: Stance) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -11,7 +11,6 @@ from collections.abc import Iterator
 import numpy as np
 
 from protocol.baxter import ARMS
-from protocol.cameras import quat_to_matrix
 from protocol.kinect import JOINT_INDEX, N_JOINTS, TRACKED
 from services.mapper.skeleton_map import map_batch
 from sim_bridge.kinect_noise import KinectNoise
@@ -26,11 +25,10 @@ from sim_bridge.robot_inverse_teacher.plan import (
     Segment,
     min_jerk,
 )
-from sim_bridge.teach_scene import Task
+from sim_bridge.teach_scene import KinectFrame, Task
 from sim_bridge.teacher_frames import DemoTruth, TeacherFrame
 
 J = JOINT_INDEX
-KINECT_FROM_OPTICAL = np.diag([-1.0, -1.0, 1.0])
 
 
 class Teacher:
@@ -51,9 +49,7 @@ class Teacher:
         self.hand_joint = J["HandRight" if self.human_arm == "right" else "HandLeft"]
         robot = RobotArm(self.arm, cfg.mapper)
         self.wrist, self.lo, self.hi = robot.wrist, robot.lo, robot.hi
-        r_opt = quat_to_matrix(np.asarray(cfg.camera_orientation, dtype=float))
-        self.kinect_rotation = r_opt @ KINECT_FROM_OPTICAL  # columns: Kinect axes in base
-        self.kinect_origin = np.asarray(cfg.camera_position, dtype=float)
+        self.kinect = KinectFrame.of(cfg.camera_position, cfg.camera_orientation)
 
         poses = KeyPoses.solve(self.task, cfg, robot)
         self.q_rest = poses.q_rest
@@ -89,11 +85,11 @@ class Teacher:
     # ------------------------------------------------------------------ frames of reference
     def to_kinect(self, p_base: np.ndarray) -> np.ndarray:
         """Base-frame points (..., 3) in the Kinect frame."""
-        return (np.asarray(p_base) - self.kinect_origin) @ self.kinect_rotation
+        return self.kinect.to_kinect(p_base)
 
     def to_base(self, p_kinect: np.ndarray) -> np.ndarray:
         """Kinect-frame points (..., 3) in the base frame."""
-        return np.asarray(p_kinect) @ self.kinect_rotation.T + self.kinect_origin
+        return self.kinect.to_base(p_kinect)
 
     def skeleton(self, q4: np.ndarray) -> np.ndarray:
         """Noise-free (25, 3) base-frame skeleton whose mapping gives ``q4`` on the robot arm."""
