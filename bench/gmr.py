@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 import time
 from collections.abc import Callable
@@ -30,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from threadpoolctl import threadpool_info, threadpool_limits
+from threadpoolctl import threadpool_limits
 
 # This file is called gmr.py: drop its own directory from the path, or `import gmr` would
 # import this script instead of the package it is measured against.
@@ -38,6 +36,7 @@ _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 sys.path.insert(0, str(_HERE.parent))
 
+from bench import timing  # noqa: E402
 from services.learner.gmm import fit_gmm  # noqa: E402
 from services.learner.gmr import GMR  # noqa: E402
 from services.learner.resample import DemoArrays, stack  # noqa: E402
@@ -68,28 +67,6 @@ def synthetic_demos(n_demos: int = 5, n_samples: int = 300, seed: int = 0) -> li
     return out
 
 
-def timed(fns: dict[str, Callable[[], object]], *, target_s: float, repeats: int,
-          min_loops: int = 1) -> dict[str, dict[str, float]]:
-    """Seconds per call of each function: best and median over ``repeats`` batches of about
-    ``target_s``. The batches of the different functions are interleaved, so a load change
-    on a shared machine hits all of them alike and their ratios stay fair."""
-    loops = {}
-    for name, fn in fns.items():
-        fn()  # warm up
-        t0 = time.perf_counter()
-        fn()
-        loops[name] = max(min_loops, int(target_s / max(time.perf_counter() - t0, 1e-7)))
-    samples: dict[str, list[float]] = {name: [] for name in fns}
-    for _ in range(repeats):
-        for name, fn in fns.items():
-            t0 = time.perf_counter()
-            for _ in range(loops[name]):
-                fn()
-            samples[name].append((time.perf_counter() - t0) / loops[name])
-    return {name: {"best_s": float(min(v)), "median_s": float(np.median(v)),
-                   "loops": loops[name], "repeats": repeats} for name, v in samples.items()}
-
-
 def _med(row: dict[str, Any], key: str) -> float:
     return float(row[key]["median_s"])
 
@@ -115,8 +92,7 @@ def main() -> int:
     t_query = np.linspace(0.0, 1.0, N_QUERY)
     rows, fits = [], {}
     with threadpool_limits(limits=1):
-        blas = [{k: i.get(k) for k in ("internal_api", "num_threads", "version")}
-                for i in threadpool_info()]
+        blas = timing.blas()
         for k in KS:
             fit_times = []
             for _ in range(3 if args.quick else 5):
@@ -150,7 +126,7 @@ def main() -> int:
 
                 fns["gmr_condition_loop"] = loop
                 fns["gmr_predict_mean_only"] = lambda p=peer, x=x_col: p.predict([0], x)
-            row.update(timed(fns, target_s=target, repeats=repeats))
+            row.update(timing.timed(fns, target_s=target, repeats=repeats))
             if PeerGMM is not None:
                 # Same model, same answers (a benchmark of two different things is no use).
                 mu_ours, cov_ours = ours.predict(t_query)
@@ -209,12 +185,7 @@ def main() -> int:
     result = {
         "benchmark": "gmr",
         "when": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "machine": {"platform": platform.platform(), "processor": platform.processor(),
-                    "cpu_count": os.cpu_count(), "python": platform.python_version(),
-                    "numpy": np.__version__,
-                    # A shared machine: other work running alongside inflates absolute times
-                    # (the interleaved batches keep the ratios fair).
-                    "load_average_1_5_15": list(os.getloadavg())},
+        "machine": timing.machine(),
         "blas": blas,
         "blas_threads_during_run": 1,
         "peer": {"name": "gmr", "version": peer_version} if peer_version else None,

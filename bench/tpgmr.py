@@ -28,15 +28,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from threadpoolctl import threadpool_info, threadpool_limits
+from threadpoolctl import threadpool_limits
 
 # bench/gmr.py sits next to this file: drop this directory from the path, or `import gmr`
 # would import that script instead of the package measured against.
@@ -44,6 +42,7 @@ _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 sys.path.insert(0, str(_HERE.parent))
 
+from bench import timing  # noqa: E402
 from protocol.kinematics import fk_hand  # noqa: E402
 from services.learner.gmm import fit_gmm  # noqa: E402
 from services.learner.gmr import GMR  # noqa: E402
@@ -81,28 +80,6 @@ def synthetic_demos(seed: int = 0) -> tuple[list[TPDemo], np.ndarray]:
     return tp_demos, np.concatenate(joint_rows)
 
 
-def timed(fns: dict[str, Callable[[], object]], *, target_s: float, samples: int
-          ) -> dict[str, dict[str, float]]:
-    """Seconds per call of each function, median and p90 over ``samples`` batches of about
-    ``target_s`` each, the functions' batches interleaved."""
-    loops = {}
-    for name, fn in fns.items():
-        fn()  # warm up
-        t0 = time.perf_counter()
-        fn()
-        loops[name] = max(1, int(target_s / max(time.perf_counter() - t0, 1e-7)))
-    per_call: dict[str, list[float]] = {name: [] for name in fns}
-    for _ in range(samples):
-        for name, fn in fns.items():
-            t0 = time.perf_counter()
-            for _ in range(loops[name]):
-                fn()
-            per_call[name].append((time.perf_counter() - t0) / loops[name])
-    return {name: {"median_s": float(np.median(v)), "p90_s": float(np.percentile(v, 90)),
-                   "best_s": float(min(v)), "loops": loops[name], "samples": samples}
-            for name, v in per_call.items()}
-
-
 LABELS = {
     "tp": "tp (frames order), mean+cov",
     "tp_states": "tp (states order), mean+cov",
@@ -131,8 +108,7 @@ def main() -> int:
     tp_demos, joint_rows = synthetic_demos()
     t_query = np.linspace(0.0, 1.0, N_QUERY)
     with threadpool_limits(limits=1):
-        blas = [{k: i.get(k) for k in ("internal_api", "num_threads", "version")}
-                for i in threadpool_info()]
+        blas = timing.blas()
         tp = fit_tpgmm(tp_demos, K, seed=0)
         joint_params = fit_gmm(joint_rows, ("t", "S0", "S1", "E0", "E1"), K, seed=0)
         joint = GMR.from_params(joint_params)
@@ -153,7 +129,7 @@ def main() -> int:
             "gmr_predict_joint": lambda: peer_joint.predict([0], x_col),
             "gmr_predict_tp_product": lambda: peer_product.predict([0], x_col),
         }
-        times = timed(fns, target_s=target, samples=samples)
+        times = timing.timed(fns, target_s=target, repeats=samples)
 
         # Same model, same answers: a comparison of two different computations is no use.
         diffs = {
@@ -195,9 +171,7 @@ def main() -> int:
     result = {
         "benchmark": "tpgmr",
         "when": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "machine": {"platform": platform.platform(), "processor": platform.processor(),
-                    "cpu_count": os.cpu_count(), "python": platform.python_version(),
-                    "numpy": np.__version__, "load_average_1_5_15": list(os.getloadavg())},
+        "machine": timing.machine(),
         "blas": blas,
         "blas_threads_during_run": 1,
         "peer": {"name": "gmr", "version": peer_version},
