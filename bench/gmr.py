@@ -20,7 +20,6 @@ only add noise. Prints a table and writes bench/results/gmr.json.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from collections.abc import Callable
@@ -194,10 +193,7 @@ def main() -> int:
         "em_fit": {"rows": int(stacked.data.shape[0]), "demos": len(demos), "by_K": fits},
         "checks": checks,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"wrote {args.out}")
-    return 0 if all(checks.values()) else 1
+    return timing.write_result(args.out, result)
 
 
 if __name__ == "__main__":

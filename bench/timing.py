@@ -1,12 +1,14 @@
 """What the GMR benchmarks share (bench/gmr.py, bench/tpgmr.py): interleaved timing of
-several functions, and the machine and BLAS they ran on."""
+several functions, the machine and BLAS they ran on, and the result file."""
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 from threadpoolctl import threadpool_info
@@ -47,3 +49,14 @@ def blas() -> list[dict[str, object]]:
     """The BLAS libraries loaded, their thread counts and versions."""
     return [{k: i.get(k) for k in ("internal_api", "num_threads", "version")}
             for i in threadpool_info()]
+
+
+def write_result(out: Path, result: dict[str, object]) -> int:
+    """Write ``result`` as JSON to ``out``; the exit status: 0 when every one of its
+    ``checks`` passed, else 1."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {out}")
+    checks = result["checks"]
+    assert isinstance(checks, dict)
+    return 0 if all(checks.values()) else 1

@@ -27,7 +27,6 @@ threaded. Prints a table and writes bench/results/tpgmr.json.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from collections.abc import Callable
@@ -184,10 +183,7 @@ def main() -> int:
         "max_abs_diff": diffs,
         "checks": checks,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"wrote {args.out}")
-    return 0 if all(checks.values()) else 1
+    return timing.write_result(args.out, result)
 
 
 if __name__ == "__main__":
