@@ -296,6 +296,10 @@ class SegmentEvent(Message):
     start_stamp_ns: int = 0
     end_stamp_ns: int = 0
     thresholds: dict[str, float] = msgspec.field(default_factory=dict)
+    # On an end: how far (m) the carried object's underside stayed above the top of an
+    # obstacle it passed over, the least over the demonstration; None: it passed over none
+    # (or was not seen while over one).
+    obstacle_clearance_m: float | None = None
 
 
 class Lineage(msgspec.Struct, kw_only=True):
@@ -306,6 +310,7 @@ class Lineage(msgspec.Struct, kw_only=True):
     segment_end_ns: int = 0
     segmentation: dict[str, float] = msgspec.field(default_factory=dict)
     smoother: dict[str, float] = msgspec.field(default_factory=dict)
+    obstacle_clearance_m: float | None = None  # m, the segment's (SegmentEvent's) clearance over an obstacle
 
 
 class Demonstration(Message):
@@ -415,9 +420,17 @@ class Trajectory(Message):
     means: NDArray  # (T, n)
     covariances: NDArray | None = None  # (T, n, n)
     demo_range: SkillRange | None = None  # what the demonstrations covered (None: not known)
+    # m: the least clearance the demonstrations kept over an obstacle they carried over (the
+    # carried object's underside above its top); None: none passed over one. The executor
+    # keeps a reproduction at least this far above obstacles.
+    demo_clearance_m: float | None = None
 
     def validate(self) -> None:
         self.times.expect((None,), finite=True, name="times")
+        if self.demo_clearance_m is not None and not (
+                math.isfinite(self.demo_clearance_m) and self.demo_clearance_m >= 0):
+            raise ValueError(f"demo_clearance_m must be finite and >= 0, got "
+                             f"{self.demo_clearance_m!r}")
         t, n = self.times.shape[0], len(self.joint_names)
         self.means.expect((t, n), finite=True, name="means")
         if self.covariances is not None:

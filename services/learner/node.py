@@ -189,7 +189,6 @@ class LearnerNode(Node):
         self._columns: dict[tuple[str, ...], np.ndarray | None] = {}
         self._arm_columns: dict[tuple[str, ...], np.ndarray | None] = {}
         self.last_fit: dict[str, float] = {}  # figures of the latest fit (for logs and tests)
-        self.tp_error = ""  # why the latest fit made no TP model (set by the fit worker)
         if self.store.problems:
             self.counters.last_error = (f"store: skipped {len(self.store.problems)} file(s), "
                                         f"first {self.store.problems[0]}")
@@ -358,7 +357,8 @@ class LearnerNode(Node):
             lineage=Lineage(
                 source=f"{self.keys.mapped(self.config.arm)} from {','.join(sources) or '?'}",
                 segment_start_ns=start_ns, segment_end_ns=end_ns,
-                segmentation=dict(ev.thresholds or rec.thresholds)),
+                segmentation=dict(ev.thresholds or rec.thresholds),
+                obstacle_clearance_m=ev.obstacle_clearance_m),
         )
 
     def _check(self, demo: Demonstration, frames: list[_Frame]) -> Verdict:
@@ -435,16 +435,16 @@ class LearnerNode(Node):
         async with self._fit_lock:
             try:
                 # EM takes tens to hundreds of ms: off the loop, which keeps recording.
-                model, traj, figures = await asyncio.to_thread(self._fit_blocking, skill, stamp_ns)
+                model, traj, figures, tp_error = await asyncio.to_thread(
+                    self._fit_blocking, skill, stamp_ns)
             except Exception as err:  # any failure must reach the sequencer, not only the log
                 if not isinstance(err, (LearnError, StoreError, ValueError, OSError)):
                     self.log.exception("fit of %s failed", skill)
                 self._fault("learn_failed", f"skill {skill!r}: {err}", self.keys.task_cmd)
                 return
         self.last_fit = figures
-        if self.tp_error:
-            self._fault("tp_learn_failed", self.tp_error, self.keys.task_cmd)
-            self.tp_error = ""
+        if tp_error:
+            self._fault("tp_learn_failed", tp_error, self.keys.task_cmd)
         elif "tp_fit_ms" in figures:
             self.log.info("skill %s: TP model fitted in %.0f ms", skill, figures["tp_fit_ms"])
         self._announce(self.keys.model(skill), model)
@@ -478,13 +478,16 @@ class LearnerNode(Node):
                              u * duration, mean, cov)
         traj.header = Header(stamp_ns=self.now_ns(), source=self.name)
         traj.demo_range = tp_skill.range_from_lineage(model.lineage)
+        traj.demo_clearance_m = tp_skill.clearance_from_lineage(model.lineage)
         self.trajectory_out.put(traj)
         self.log.info("skill %s: trajectory of the stored model (%d states, %.2f s) published",
                       skill, model.n_states, duration)
 
     def _fit_blocking(self, skill: str,
-                      stamp_ns: int) -> tuple[SkillModel, Trajectory, dict[str, float]]:
-        """Load the skill's demos, fit, regress, store the model (worker thread)."""
+                      stamp_ns: int) -> tuple[SkillModel, Trajectory, dict[str, float], str]:
+        """Load the skill's demos, fit, regress, store the model (worker thread): the model,
+        its trajectory, figures and why no TP model was made ("" when one was or none was
+        asked for)."""
         c = self.config
         with self._store_lock:
             ids = self.store.list_demos(skill)
@@ -538,6 +541,16 @@ class LearnerNode(Node):
         hands = hand_paths(c.arm, self.joints, stacked.demos())
         skill_range = None if hands is None else tp_skill.demo_range(hands[:, 0], hands[:, -1])
         range_entries = {} if skill_range is None else tp_skill.range_lineage(skill_range)
+        # The least margin the demonstrations kept over an obstacle they carried over: the
+        # executor keeps reproductions at least that high (Trajectory.demo_clearance_m).
+        used = [d for d in demos if d.demo_id in demo_ids]
+        over = [d.lineage.obstacle_clearance_m for d in used
+                if d.lineage.obstacle_clearance_m is not None]
+        clearance = tp_skill.demo_clearance(over)
+        range_entries.update(tp_skill.clearance_lineage(clearance, len(over)))
+        if clearance is not None:
+            self.log.info("skill %s: %d of %d demos carried over an obstacle, least clearance "
+                          "%.1f mm", skill, len(over), len(used), clearance * 1e3)
         params.lineage.update(range_entries)
         header = Header(stamp_ns=stamp_ns or self.now_ns(), source=self.name)
         model = params.to_skill_model(skill)
@@ -546,8 +559,9 @@ class LearnerNode(Node):
         traj = to_trajectory(skill, c.arm, self.joints, u * duration, mean, cov)
         traj.header = Header(stamp_ns=header.stamp_ns)
         traj.demo_range = skill_range
+        traj.demo_clearance_m = clearance
         figures: dict[str, float] = {}
-        self.tp_error = ""
+        tp_error = ""  # why this fit made no TP model ("": made one, or not asked to)
         if c.skill_kind == "tp" and hands is not None:  # stored before the joint model is announced
             # A TP fit that fails (one layout only, a demo with no direction) leaves the joint
             # skill as it is, and says so.
@@ -556,14 +570,14 @@ class LearnerNode(Node):
                                        c.seed, {**lineage, **range_entries}, header)
                 figures["tp_fit_ms"] = float(tp_model.lineage["fit_ms"])
             except ValueError as err:  # ModelError included
-                self.tp_error = f"skill {skill!r}: no TP model: {err}"
+                tp_error = f"skill {skill!r}: no TP model: {err}"
         with self._store_lock:
             self.store.save_model(model)  # on disk before anyone hears of it
         if c.plot:
             self._plot(skill, params, stacked.demos())
         return model, traj, {"fit_ms": fit_ms, "m1_rad": m1, "duration_s": duration,
                              "n_demos": float(len(demo_ids)), "n_states": float(params.n_states),
-                             **figures}
+                             **figures}, tp_error
 
     def _plot(self, skill: str, params: GMMParams, demos: np.ndarray) -> None:
         from services.learner.plots import plot_model  # matplotlib only when asked for

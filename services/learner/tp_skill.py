@@ -140,6 +140,29 @@ def range_lineage(r: SkillRange) -> dict[str, str]:
     return out
 
 
+def demo_clearance(clearances: list[float | None]) -> float | None:
+    """The least clearance (m) the demonstrations kept over an obstacle (each demo's from
+    its segment; None for one that passed over none), floored at 0 (a demo that dipped
+    below a top still asks for no less than touching); None when none passed over one."""
+    known = [c for c in clearances if c is not None and math.isfinite(c)]
+    return max(0.0, min(known)) if known else None
+
+
+def clearance_lineage(clearance: float | None, n_over: int) -> dict[str, str]:
+    """A demonstrated clearance as model lineage entries (none when it is None)."""
+    if clearance is None:
+        return {}
+    return {"demo_clearance_m": repr(clearance), "demo_clearance_n": str(n_over)}
+
+
+def clearance_from_lineage(lineage: dict[str, str]) -> float | None:
+    """The clearance stored by :func:`clearance_lineage`, or None."""
+    try:
+        return float(lineage["demo_clearance_m"])
+    except (KeyError, ValueError):
+        return None
+
+
 def range_from_lineage(lineage: dict[str, str]) -> SkillRange | None:
     """The range stored by :func:`range_lineage`, or None (a model from before ranges)."""
     try:
@@ -220,7 +243,8 @@ def reproduce(model: TPGMM, layout: Layout, skill: str, arm: str, duration_s: fl
 
 
 __all__ = [
-    "Layout", "W1_TO_HAND", "demo_range", "direction", "hand_path",
+    "Layout", "W1_TO_HAND", "clearance_from_lineage", "clearance_lineage", "demo_clearance",
+    "demo_range", "direction", "hand_path",
     "layout_frames", "parse_layout", "range_from_lineage", "range_lineage", "reproduce",
     "tp_demo",
 ]

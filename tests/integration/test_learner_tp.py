@@ -80,6 +80,32 @@ async def test_learner_answers_reproduce_queries_for_its_tp_model(bus, tmp_path:
 
 
 
+async def test_the_trajectory_carries_the_least_clearance_the_demos_kept(bus, tmp_path: Path
+                                                                          ) -> None:
+    """Each demo's clearance over an obstacle (from its segment) rides on its lineage; the
+    trajectory ships the least of those that passed over one, and so does the stored model
+    a restarted learner replays."""
+    data = tmp_path / "store"
+    store = DemoStore(data)
+    for demo, clearance in zip(bump_demos(), (0.052, None, 0.031, 0.044), strict=False):
+        demo.lineage.obstacle_clearance_m = clearance
+        store.save_demo(demo)
+    learner = LearnerNode(LearnerConfig(data_dir=str(data)), bus)
+    probe = Probe(bus=bus)
+    async with running(learner, probe):
+        probe.cmd.put(TaskCommand(command="learn", skill="assembly"))
+        _, traj = await asyncio.wait_for(probe.trajectories.get(), 30.0)
+    assert traj.demo_clearance_m == pytest.approx(0.031)
+    model = DemoStore(data).load_model("assembly")
+    assert float(model.lineage["demo_clearance_m"]) == pytest.approx(0.031)
+    again = LearnerNode(LearnerConfig(data_dir=str(data)), bus)
+    probe = Probe(bus=bus)
+    async with running(again, probe):
+        probe.cmd.put(TaskCommand(command="reproduce", skill="assembly"))
+        _, replayed = await asyncio.wait_for(probe.trajectories.get(), 30.0)
+    assert replayed.demo_clearance_m == pytest.approx(0.031)
+
+
 class HostileLearner(Node):
     """Answers each reproduce query with a payload that is not a SkillReproduction."""
 

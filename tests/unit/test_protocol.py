@@ -407,3 +407,12 @@ def test_skeleton_states_checked_whatever_their_dtype() -> None:
             m.SkeletonFrame(positions=pos, states=NDArray.of(states))
     with pytest.raises(ValueError, match="states must be 0, 1 or 2"):
         m.SkeletonFrame(positions=pos, states=NDArray.of(np.full(25, -1, np.int8)))
+
+
+def test_a_trajectory_refuses_a_negative_or_nan_demonstrated_clearance() -> None:
+    args = dict(skill="s", arm="right", joint_names=["a"], times=NDArray.of([0.0, 1.0]),
+                means=NDArray.of(np.zeros((2, 1))))
+    assert m.Trajectory(**args, demo_clearance_m=0.03).demo_clearance_m == 0.03
+    for bad in (-0.01, math.nan):
+        with pytest.raises(ValueError, match="demo_clearance_m"):
+            m.Trajectory(**args, demo_clearance_m=bad)

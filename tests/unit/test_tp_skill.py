@@ -235,3 +235,14 @@ def test_store_refuses_a_tp_model_that_is_not_one(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="min"):
         SkillRange(n_demos=1, distance_min_m=0.2, distance_max_m=0.1, direction_min_rad=0.0,
                    direction_max_rad=0.0, height_min_m=0.0, height_max_m=0.0)
+
+
+def test_demo_clearance_is_the_least_over_the_demos_that_passed_over_an_obstacle() -> None:
+    assert tp_skill.demo_clearance([0.05, None, 0.03]) == pytest.approx(0.03)
+    assert tp_skill.demo_clearance([None, None]) is None
+    assert tp_skill.demo_clearance([-0.004, 0.02]) == 0.0  # a dip below the top: touching
+    lineage = tp_skill.clearance_lineage(0.03, 2)
+    assert lineage["demo_clearance_n"] == "2"
+    assert tp_skill.clearance_from_lineage(lineage) == pytest.approx(0.03)
+    assert tp_skill.clearance_lineage(None, 0) == {}
+    assert tp_skill.clearance_from_lineage({}) is None
