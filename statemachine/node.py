@@ -14,6 +14,8 @@ demos, so the learner fits), ``faults/{name}`` (refused commands).
 While teaching, skeleton frames and detections are paired by their stamps
 (statemachine/pairing.py: a frame waits for the detection stamped after it and the block
 is interpolated to the frame's stamp) and fed to the segmenter (statemachine/segmenter.py).
+The same block positions and the obstacles seen give each demo's least clearance over an
+obstacle (statemachine/clearance.py), sent on its end event (``obstacle_clearance_m``).
 Each demo's end waits for the learner to store it (``learner/demos/*``) before the next
 can start, unless ``wait_demo_stored`` is false (no learner, as in ``lfd teach``).
 
@@ -57,6 +59,7 @@ from protocol.messages import (
     Trajectory,
 )
 from services.runtime import Node, NodeConfig
+from statemachine.clearance import ClearanceMeter, obstacle_boxes
 from statemachine.hsm import (
     ACTION_FOR_STATE,
     ALL_STATES,
@@ -150,6 +153,7 @@ class SequencerNode(Node):
         self.machine = TaskMachine(self._on_transition, c.machine)
         self.segmenter = Segmenter(c.segmenter)
         self.pairer = StampPairer(c.pairing)
+        self.clearance = ClearanceMeter()  # each demo's least clearance over obstacles
         self._run = f"{time.strftime('%Y%m%dT%H%M%S')}-{secrets.token_hex(2)}"  # unique ids per run
         self._jobs: asyncio.Queue[Job] = asyncio.Queue()
         self._entry = self.machine.token  # the state entry the node last acted on
@@ -350,6 +354,8 @@ class SequencerNode(Node):
                 self._lost_sent = True
                 self._enqueue(lambda: self.machine.object_lost(c.object_label))
         if state.startswith("teach/"):  # pairing feeds the segmenter, which runs only then
+            self.clearance.obstacles_seen(obstacle_boxes(det.objects),
+                                          during_demo=self.segmenter.recording)
             blocks = [np.asarray(o.position) for o in det.objects if o.label == c.object_label]
             targets = [np.asarray(o.position) for o in det.objects if o.label == c.target_label]
             self._segment_frames(self.pairer.add_detection(
@@ -372,6 +378,8 @@ class SequencerNode(Node):
     def _segment_frames(self, frames: list[PairedFrame]) -> None:
         """Feed paired frames to the segmenter; its events go through the job queue."""
         for f in frames:
+            if f.obj is not None:
+                self.clearance.block_seen(f.stamp_ns, f.obj)
             for out in self.segmenter.update(f.stamp_ns, f.hand, f.obj, f.target):
                 self._enqueue(lambda out=out, stamp=f.stamp_ns: self._on_segment(out, stamp))
 
@@ -388,20 +396,38 @@ class SequencerNode(Node):
             await self.machine.segment("start", out.reason)
         elif self._demo_id:
             demo_id = self._demo_id
-            self._segment(out.kind, out, stamp)
+            clearance = self._demo_clearance(out) if out.kind == "end" else None
+            self._segment(out.kind, out, stamp, clearance=clearance)
             self._demo_id = ""
             if state == "teach/recording":
                 await self.machine.segment(out.kind, out.reason)
                 if out.kind == "end" and not self.config.wait_demo_stored:
                     await self.machine.demo_stored(demo_id)  # nobody will announce it
 
-    def _segment(self, kind: str, out: SegmentOutput | None, stamp: int, reason: str = "") -> None:
+    def _demo_clearance(self, out: SegmentOutput) -> float | None:
+        """The ending demo's least clearance over obstacles (statemachine/clearance.py), logged
+        with what it rests on, or why there is none."""
+        got = self.clearance.demo(out.start_stamp_ns, out.stamp_ns)
+        if got.clearance_m is None:
+            self.log.info("demo %s: no obstacle clearance (%s; block seen in %d frames)",
+                          self._demo_id, got.why_none, got.samples)
+        else:
+            log = self.log.warning if got.clearance_m < 0 else self.log.info
+            log("demo %s: least obstacle clearance %.1f mm (block seen over an obstacle in %d "
+                "of its %d frames)%s", self._demo_id, 1e3 * got.clearance_m, got.samples_over,
+                got.samples, "; below the obstacle's top: touched it, or a detection that far "
+                "off" if got.clearance_m < 0 else "")
+        return got.clearance_m
+
+    def _segment(self, kind: str, out: SegmentOutput | None, stamp: int, reason: str = "",
+                 clearance: float | None = None) -> None:
         ev = SegmentEvent(header=Header(stamp_ns=stamp), event=kind,  # type: ignore[arg-type]
                           demo_id=self._demo_id, arm=self.config.arm,
                           reason=out.reason if out else reason,
                           start_stamp_ns=out.start_stamp_ns if out else 0,
                           end_stamp_ns=out.stamp_ns if out and kind != "start" else 0,
-                          thresholds=self.segmenter.config.thresholds())
+                          thresholds=self.segmenter.config.thresholds(),
+                          obstacle_clearance_m=clearance)
         self.segment_pub.put(ev)
 
     # ------------------------------------------------------------------ transitions
@@ -457,6 +483,7 @@ class SequencerNode(Node):
         if state.startswith("teach") and not previous.startswith("teach") and previous != "paused":
             self.segmenter.reset()  # a new teach session
             self.pairer.reset()
+            self.clearance.reset()
         if self._demo_id and state not in ("teach/recording", "paused"):
             # Left recording other than by a segment end (timeout, abort, node lost): the
             # learner must drop the partial demo.

@@ -20,6 +20,7 @@ from services.perception.node import PerceptionConfig  # noqa: E402
 from sim_bridge.obstacle_truth import ROBOT, ObstacleWatch  # noqa: E402
 from sim_bridge.scene import OBSTACLE, OBSTACLE_SIZE, named_layout  # noqa: E402
 from sim_bridge.sim import Simulator  # noqa: E402
+from sim_bridge.teach_scene import OBSTACLE_TEACH  # noqa: E402
 
 
 def _yaw(q: np.ndarray) -> float:
@@ -72,11 +73,16 @@ def test_head_camera_green_sees_the_wall_and_nothing_else() -> None:
     xy, yaw = np.array(errors).T
     assert xy.max() < 0.002 and np.median(xy) < 0.001, xy  # 0.9 and 0.1 mm measured
     assert yaw.max() < math.radians(2.0), yaw
-    # Table, floor, robot, the person and their (grey) wall: none green. (scene_teach's
-    # person wears green; it never runs with the obstacle label: --scene obstacle teaches in
-    # obstacle_teach.)
-    for scene in ("assembly", "obstacle_teach"):
-        assert _green(Simulator(scene)) == [], scene
+    # Table, floor, robot: none green. (scene_teach's person wears green; it never runs with
+    # the obstacle label: --scene obstacle teaches in obstacle_teach.)
+    assert _green(Simulator("assembly")) == []
+    # The obstacle teach scene: the person's wall is green (the sequencer measures the
+    # carry's clearance over it), and nothing else there is (the person wears grey).
+    (wall,) = _green(Simulator("obstacle_teach"))
+    truth = OBSTACLE_TEACH.teacher_wall
+    assert np.linalg.norm(wall.position[:2] - truth.center[:2]) < 0.003  # 1.7 mm measured
+    assert wall.position[2] + 0.0125 == pytest.approx(truth.top, abs=1e-3)  # its top face
+    assert abs(fold_pi(wall.yaw - truth.yaw)) < math.radians(2.0)
 
 
 def test_truth_counts_a_block_pushed_into_the_wall() -> None:
