@@ -11,7 +11,7 @@ import numpy as np
 
 from protocol import kinematics
 from protocol.messages import ObjectDetection, Trajectory
-from services.executor import ik, motions, skill_plan, world
+from services.executor import clearance, ik, motions, skill_plan, world
 from services.executor.actions import PREMOVE_TOL, A, ActionFailed, ActionsBase, B, mm
 
 # The transport paths (ActionResult.path) and the reasons given for them (path_reason).
@@ -25,6 +25,8 @@ BASELINE_REASON = "min-jerk baseline (transport = min_jerk): the learned skill n
 REFUSED = "learned trajectory refused"  # plus the planner's or the world check's reason
 OVER_THE_TOP = "over_the_top"  # both refused: up, across and down (transport's last resort)
 MIN_JERK_REFUSED = "min-jerk move refused"  # plus the world check's reason
+RAISED = "raised"  # "raised N mm over the obstacle to keep the demonstrated M mm clearance"
+NOT_RAISED = "not raised"  # plus the clearance it keeps instead and why the raise failed
 
 
 class PlaceActions(ActionsBase):
@@ -48,7 +50,9 @@ class PlaceActions(ActionsBase):
         checked against the world model before it runs. The result's ``path`` says which ran
         ("learned", "min_jerk" or "over_the_top") and ``path_reason`` why; the detail has the
         path's ``min_clearance_mm`` and what was refused (``learned_refused``,
-        ``min_jerk_refused`` and their clearances)."""
+        ``min_jerk_refused`` and their clearances). A learned plan that passes over an
+        obstacle lower than the demonstrations did is raised there first
+        (:meth:`_keep_demo_clearance`, ``keep_demo_clearance``)."""
         r = self.robot
         # B as located, before the arm came into the camera's view (it may hide part of B).
         b = self.memory.b or self._refresh(B)
@@ -69,6 +73,8 @@ class PlaceActions(ActionsBase):
             if plan is not None and traj is not None:
                 check = await self.check_path(plan.q, plan.times)
                 if check.ok:
+                    plan, why, check = await self._keep_demo_clearance(traj, plan, why, check,
+                                                                       detail)
                     chosen = (LEARNED, why, plan.times, plan.q, check)
                     detail["used_learned_trajectory"] = 1.0
                     learned_s = float(traj.times.numpy()[-1] - traj.times.numpy()[0])
@@ -98,6 +104,69 @@ class PlaceActions(ActionsBase):
         self._check_holding("during transport")
         detail["tcp_error_mm"] = mm(float(np.linalg.norm(r.tcp() - goal_tcp)))
         return detail
+
+    async def _keep_demo_clearance(
+            self, traj: Trajectory, plan: motions.Plan, why: str, check: world.PlanCheck,
+            detail: dict[str, float]) -> tuple[motions.Plan, str, world.PlanCheck]:
+        """The learned plan (already clear by the world check) kept at least the
+        demonstrations' clearance (``traj.demo_clearance_m``) above the obstacles it passes
+        over: raised there (clearance.raise_plan) and checked again; the plan, its reason
+        and its check to run. The detail gets the plan's least height over an obstacle
+        (``obstacle_clearance_mm``, of the plan that runs), ``demo_clearance_mm`` and, when
+        it was too low, ``raised_mm`` (0 when the raise failed: ``clearance_raise_failed``,
+        the unraised plan runs and the reason and the log say so)."""
+        s = self.s
+        obstacles = tuple(b for b in self.plan_world().boxes if b.name in s.obstacle_sizes)
+        if not obstacles:
+            return plan, why, check
+        body = self.plan_body()
+        over = await asyncio.to_thread(world.overpass, s.arm, plan.q, world.World(obstacles),
+                                       body)
+        least = float(over.least().min())
+        if not math.isfinite(least):  # it passes over none of them
+            return plan, why, check
+        detail["obstacle_clearance_mm"] = mm(least)
+        demo = traj.demo_clearance_m
+        if demo is None or not s.keep_demo_clearance:
+            return plan, why, check
+        detail["demo_clearance_mm"] = mm(demo)
+        raises = clearance.raises_needed(over, [b.name for b in obstacles], demo,
+                                         s.max_clearance_raise_m)
+        if not raises:
+            return plan, why, check
+        worst = min(raises, key=lambda r: r.clearance)
+        top = max(r.height for r in raises)
+        detail["learned_obstacle_clearance_mm"] = mm(worst.clearance)
+        low = (f"{worst.clearance * 1e3:.0f} mm over the {worst.obstacle}, under the "
+               f"demonstrated {demo * 1e3:.0f} mm")
+        raised = await asyncio.to_thread(clearance.raise_plan, s.arm, plan.times, plan.q,
+                                         raises, speed_fraction=self._joint_speed_fraction())
+        raised_check = await self.check_path(raised.q, raised.times) if raised.ok else None
+        if raised_check is None or not raised_check.ok:
+            failure = raised.reason if raised_check is None else (
+                f"the world check refused the raised plan: {raised_check.reason}")
+            note = f"{NOT_RAISED} ({low}): {failure}"
+            detail["raised_mm"] = 0.0
+            detail["clearance_raise_failed"] = 1.0
+            self.log(f"transport: {note}; the learned plan runs unraised")
+            return plan, f"{why}; {note}", check
+        after = await asyncio.to_thread(world.overpass, s.arm, raised.q,
+                                        world.World(obstacles), body)
+        kept = float(after.least().min())
+        detail["obstacle_clearance_mm"] = mm(kept)
+        detail["raised_mm"] = mm(top)
+        note = f"{RAISED} {top * 1e3:.0f} mm over the {worst.obstacle} "
+        if any(r.capped for r in raises):
+            detail["raise_capped"] = 1.0
+            note += (f"(capped by max_clearance_raise_m): {kept * 1e3:.0f} mm over it, short of "
+                     f"the demonstrated {demo * 1e3:.0f} mm clearance")
+        else:
+            note += f"to keep the demonstrated {demo * 1e3:.0f} mm clearance"
+        note += f" (it passed {worst.clearance * 1e3:.0f} mm over it)"
+        if raised.reason:
+            note += f"; {raised.reason}"
+        self.log(f"transport: {note}")
+        return raised, f"{why}; {note}", raised_check
 
     async def _baseline(self, q_now: np.ndarray, q_goal: np.ndarray, detail: dict[str, float]
                         ) -> tuple[str, str, np.ndarray, np.ndarray, world.PlanCheck]:
@@ -375,5 +444,5 @@ class PlaceActions(ActionsBase):
 
 
 __all__ = ["BASELINE_REASON", "LEARNED", "LEARNED_REASON", "MIN_JERK", "MIN_JERK_REFUSED",
-           "NO_TRAJECTORY", "OUT_OF_RANGE", "OVER_THE_TOP", "PlaceActions", "REFUSED", "TP_REASON",
-           "TP_UNAVAILABLE"]
+           "NOT_RAISED", "NO_TRAJECTORY", "OUT_OF_RANGE", "OVER_THE_TOP", "PlaceActions", "RAISED",
+           "REFUSED", "TP_REASON", "TP_UNAVAILABLE"]

@@ -88,6 +88,8 @@ class ActionSettings:
     plan_contact_zone: float = 0.05  # m of tool-point travel from a path's start (end) within which an object it starts (ends) touching is not checked until the path is clear of it (from when it last was): the descent onto A, the lift off the table, the align and press onto B, the retreat (world.py)
     plan_contact_depth: float = 0.01  # m a path may reach into an object it starts or ends touching (a brick part way onto B's studs, detection noise); deeper is refused
     obstacle_sizes: dict[str, list[float]] = field(default_factory=lambda: {OBSTACLE: list(OBSTACLE_SIZE)})  # detection label -> [length along its yaw, width, height] (m) of a box standing on the table that planned paths keep clear of
+    keep_demo_clearance: bool = True  # a learned carry that passes over an obstacle lower than the demonstrations did (the trajectory's demo_clearance_m) is raised there to that clearance, re-checked, and run raised (said in the result); False: run as learned
+    max_clearance_raise_m: float = 0.08  # m: the most keep_demo_clearance may raise a learned carry (a larger shortfall is raised this much, said in the result)
     over_top_clearance: float = 0.05  # m transport's last resort (learned and min-jerk refused) lifts the lowest point of the gripper or held block above the highest block or obstacle before crossing
 
     def __post_init__(self) -> None:
@@ -147,6 +149,12 @@ class ActionSettings:
         if not (math.isfinite(self.over_top_clearance)
                 and self.over_top_clearance > self.plan_margin):
             raise ValueError("over_top_clearance must be finite and > plan_margin (m)")
+        if not isinstance(self.keep_demo_clearance, bool):
+            raise ValueError(f"keep_demo_clearance must be true or false, got "
+                             f"{self.keep_demo_clearance!r}")
+        if not (math.isfinite(self.max_clearance_raise_m) and self.max_clearance_raise_m > 0):
+            raise ValueError(f"max_clearance_raise_m must be a finite number > 0 (m), got "
+                             f"{self.max_clearance_raise_m!r}")
         for label, size in self.obstacle_sizes.items():
             if len(size) != 3 or not all(math.isfinite(v) and v > 0 for v in size):
                 raise ValueError(f"obstacle_sizes[{label!r}] must be [length, width, height], "

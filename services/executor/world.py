@@ -42,6 +42,11 @@ more than ``contact_zone`` of travel (no dragging along the table), nothing deep
 Detection noise (a millimetre) is well inside the margin. The guarded press itself and
 follow mode stream no plans and are not checked here (the press is a contact by design;
 follow has its own table guard, safety.keep_above_table).
+
+**Over a box** (:func:`overpass`): how high the hand (gripper and held block) passes over
+each box's footprint along a path, sampled like the check: the measure of the clearance the
+demonstrations kept over an obstacle (services/executor/clearance.py raises a learned carry
+that passes lower).
 """
 
 from __future__ import annotations
@@ -320,6 +325,25 @@ def _densify(q: np.ndarray, times: np.ndarray | None, steps: np.ndarray
     return qd, td, u
 
 
+def _sampled(arm: str, q: np.ndarray, t: np.ndarray | None, what: Body, resolution: float
+             ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray, np.ndarray,
+                        np.ndarray]:
+    """The path sampled finely enough that no moving point travels more than ``resolution``
+    between two samples: joints, times, each sample's (fractional) index in the path as
+    given, the arm's frames, the moving points (T, P, 3) and their radii (P,)."""
+    poses = kinematics.fk_all(arm, q).reshape(-1, kinematics.N_JOINTS + 1, 4, 4)
+    pts, radii = moving_points(poses, what)
+    u = np.arange(len(q), dtype=float)
+    if len(q) > 1:
+        move = np.sqrt(np.square(np.diff(pts, axis=0)).sum(axis=-1).max(axis=1))  # (T-1,)
+        steps = np.maximum(np.ceil(move / resolution).astype(int), 1)
+        if (steps > 1).any():
+            q, t, u = _densify(q, t, steps)
+            poses = kinematics.fk_all(arm, q)
+            pts, radii = moving_points(poses, what)
+    return q, t, u, poses, pts, radii
+
+
 def _describe(part: str, box: Box, clearance: float, margin: float, point: np.ndarray) -> str:
     if clearance < 0 and box.name == TABLE and point[2] < box.top:
         return f"{part} {-clearance * 1e3:.0f} mm below the table top"
@@ -343,16 +367,7 @@ def check_plan(arm: str, q_path: np.ndarray, world: World, what: Body, *, margin
         raise ValueError(f"contact_depth must be a finite number >= 0, got {contact_depth!r}")
     if not world.boxes:
         return PlanCheck(True, math.inf)
-    poses = kinematics.fk_all(arm, q).reshape(-1, kinematics.N_JOINTS + 1, 4, 4)
-    pts, radii = moving_points(poses, what)
-    u = np.arange(len(q), dtype=float)
-    if len(q) > 1:
-        move = np.sqrt(np.square(np.diff(pts, axis=0)).sum(axis=-1).max(axis=1))  # (T-1,)
-        steps = np.maximum(np.ceil(move / resolution).astype(int), 1)
-        if (steps > 1).any():
-            q, t, u = _densify(q, t, steps)
-            poses = kinematics.fk_all(arm, q)
-            pts, radii = moving_points(poses, what)
+    q, t, u, poses, pts, radii = _sampled(arm, q, t, what, resolution)
     clear = _distances(pts, world) - radii  # (B, T, P)
     per_box = clear.min(axis=2).T  # (T, B)
     hand = poses[:, HAND]
@@ -385,7 +400,61 @@ def check_plan(arm: str, q_path: np.ndarray, world: World, what: Body, *, margin
                      (float(point[0]), float(point[1]), float(point[2])), exempt)
 
 
+# --------------------------------------------------------------------------- over a box
+
+
+def height_over(points: np.ndarray, box: Box) -> np.ndarray:
+    """Height (m) of ``points`` (..., 3) above ``box``'s top where their xy lies over its
+    footprint (negative: below the top), +inf where it does not: (...,)."""
+    pts = np.asarray(points, dtype=float)
+    c, s = math.cos(box.yaw), math.sin(box.yaw)
+    dx, dy = pts[..., 0] - box.centre[0], pts[..., 1] - box.centre[1]
+    over = (np.abs(c * dx + s * dy) <= box.half[0]) & (np.abs(c * dy - s * dx) <= box.half[1])
+    return np.where(over, pts[..., 2] - box.top, np.inf)
+
+
+@dataclass(frozen=True)
+class Overpass:
+    """How a path passes over each box of a world: at every checked sample (``index``, its
+    fractional sample index in the path as given, (N,)), the least height (m) of the hand's
+    points (fingers, palm, held block) above each box's top among those over its footprint,
+    +inf where none is: ``height`` (N, B)."""
+
+    index: np.ndarray
+    height: np.ndarray
+
+    def least(self) -> np.ndarray:
+        """Per box (B,): the least height over it along the path (+inf: never over it)."""
+        return self.height.min(axis=0) if len(self.height) else np.full(self.height.shape[1],
+                                                                         np.inf)
+
+    def span(self, j: int) -> tuple[float, float] | None:
+        """The first and last (fractional) sample index at which the hand is over box ``j``,
+        or None if it never is."""
+        over = np.flatnonzero(np.isfinite(self.height[:, j]))
+        if not len(over):
+            return None
+        return float(self.index[over[0]]), float(self.index[over[-1]])
+
+
+def overpass(arm: str, q_path: np.ndarray, world: World, what: Body, *,
+             resolution: float = 0.005) -> Overpass:
+    """The vertical clearance of the hand (``what``'s hand points: the gripper and a held
+    block) over every box of ``world`` along a joint path (T, 7), sampled like
+    :func:`check_plan` (no point travels more than ``resolution`` between samples). The
+    wrist and forearm are left out: they pass higher, and check_plan keeps them clear."""
+    q, _ = _validate(q_path, None, 0.0, 0.0, resolution)
+    _, _, u, _, pts, radii = _sampled(arm, q, None, what, resolution)
+    n = len(what.hand_points)
+    low = pts[:, :n].copy()
+    low[..., 2] -= radii[:n]  # a point's lowest reach
+    height = np.stack([height_over(low, b).min(axis=1) for b in world.boxes], axis=1) \
+        if world.boxes else np.empty((len(u), 0))
+    return Overpass(u, height)
+
+
 __all__ = [
-    "ARM_CAPSULES", "TABLE", "Body", "Box", "HeldBlock", "PlanCheck", "World", "body",
-    "box_distance", "check_plan", "moving_points", "standing_box", "table_box",
+    "ARM_CAPSULES", "TABLE", "Body", "Box", "HeldBlock", "Overpass", "PlanCheck", "World",
+    "body", "box_distance", "check_plan", "height_over", "moving_points", "overpass",
+    "standing_box", "table_box",
 ]
