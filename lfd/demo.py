@@ -51,7 +51,9 @@ from services.runtime.supervisor import (
 
 # The transport result's figures a summary keeps (services/executor/place.py transport()).
 TRANSPORT_FIGURES = ("min_clearance_mm", "path_length_mm", "move_s", "out_of_range",
-                     "baseline_would_touch", "learned_refused", "min_jerk_refused")
+                     "baseline_would_touch", "learned_refused", "min_jerk_refused",
+                     "obstacle_clearance_mm", "demo_clearance_mm", "learned_obstacle_clearance_mm",
+                     "raised_mm", "raise_capped", "clearance_raise_failed")
 SPARE_DEMOS = 2  # demonstrations the teacher gives beyond those asked for
 TEACH_VIDEO = "teaching.mp4"  # --teach-video: the teaching phase, person and robot
 DEMO_SESSION = session_file("demo")  # what lfd demo and lfd eval run beyond the nodes' defaults
@@ -80,6 +82,7 @@ class DemoOptions:
     scene: str = "assembly"  # the reproduction scene (SCENES): assembly, or obstacle (a wall between A and B)
     skill: str = "joint"  # the learned skill transport runs: joint (thesis) or tp (task-parameterised)
     transport: str = "learned"  # learned, or min_jerk (the baseline: the skill not used)
+    teach_layouts: str = "fixed"  # the human teacher's layouts: fixed, or varied (a new one per demonstration)
     nodes_log: Path = field(init=False)
 
     def __post_init__(self) -> None:
@@ -343,7 +346,8 @@ class Demo:
         the segmenter discards, tracking lost behind the arm, must not leave the run
         waiting; the teacher stops once learning is done)."""
         return ["--model", self.opt.teacher, "--demos", str(self.opt.demos + SPARE_DEMOS),
-                "--seed", str(self.opt.seed), "--scene", self.opt.teach_scene]
+                "--seed", str(self.opt.seed), "--scene", self.opt.teach_scene,
+                "--layouts", self.opt.teach_layouts]
 
     def start_core(self, data: Path) -> None:
         """The nodes both scenes share: perception, executor, learner, sequencer."""
@@ -551,7 +555,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
                       port=run_port(args.port), timeout_s=args.timeout, video=not args.no_video,
                       teacher=args.teacher.replace("-", "_"), teach_video=args.teach_video,
                       scene=args.scene, skill=args.skill,
-                      transport=args.transport.replace("-", "_"))
+                      transport=args.transport.replace("-", "_"), teach_layouts=args.teach_layouts)
     return Demo(opt).run()
 
 
@@ -586,3 +590,7 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--transport", choices=("learned", "min-jerk"), default="learned",
                    help="learned (default), or min-jerk: the baseline, a min-jerk joint carry "
                         "whatever was learned, its world check reported but not enforced")
+    p.add_argument("--teach-layouts", choices=("fixed", "varied"), default="fixed",
+                   help="the human teacher's layouts: fixed (default; one layout, the block "
+                        "put back to +-1 cm) or varied (a new block start and target each "
+                        "demonstration, to show the skill's range)")

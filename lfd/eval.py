@@ -151,6 +151,9 @@ class Eval(Demo):
         if any(r.get("obstacle") is not None for r in self.results):
             print(f"\nobstacle touched in {len(touched)}/{n} trials"
                   + (": " + ", ".join(str(r["seed"]) for r in touched) if touched else ""))
+        over = overpass_text(self.results)
+        if over:
+            print(f"\n{over}")
         forces_sorted = sorted(forces)
         p95 = forces_sorted[min(len(forces_sorted) - 1, int(0.95 * len(forces_sorted)))] \
             if forces else None
@@ -181,6 +184,25 @@ def carry_text(r: dict) -> str:
             f"{d['move_s']:.1f}")
 
 
+def overpass_text(results: list[dict]) -> str:
+    """How high the learned carries passed over the obstacle (the plan, as the executor
+    measured it) against the clearance the demonstrations kept, and how many were raised
+    to keep it; "" when no learned carry passed over one."""
+    details = [r.get("transport_detail") or {} for r in results]
+    heights = sorted(d["obstacle_clearance_mm"] for d in details if "obstacle_clearance_mm" in d)
+    if not heights:
+        return ""
+    demo = sorted({d["demo_clearance_mm"] for d in details if "demo_clearance_mm" in d})
+    raised = sum(1 for d in details if d.get("raised_mm"))
+    capped = sum(1 for d in details if d.get("raise_capped"))
+    failed = sum(1 for d in details if d.get("clearance_raise_failed"))
+    demo_text = (f"the demonstrations kept {'/'.join(f'{v:.0f}' for v in demo)} mm"
+                 if demo else "no demonstrated clearance known")
+    return (f"learned carries over the obstacle: {len(heights)}, passing {heights[0]:.0f} mm "
+            f"over it at least (median {heights[len(heights) // 2]:.0f} mm); {demo_text}; "
+            f"raised to keep it in {raised} (capped {capped}, raise failed {failed})")
+
+
 def wall_text(r: dict) -> str:
     """Contact time with the obstacle (s) and the nearest approach (mm), or "-"."""
     o = r.get("obstacle")
@@ -207,7 +229,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     opt = DemoOptions(out=Path(args.out), demos=args.demos, seed=args.seed, fast=not args.real_time,
                       port=run_port(args.port), timeout_s=args.timeout, video=args.video,
                       teacher=args.teacher.replace("-", "_"), scene=args.scene,
-                      skill=args.skill, transport=args.transport.replace("-", "_"))
+                      skill=args.skill, transport=args.transport.replace("-", "_"),
+                      teach_layouts=args.teach_layouts)
     return Eval(opt, args.trials, Path(args.model) if args.model else None).run()
 
 

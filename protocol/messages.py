@@ -230,9 +230,19 @@ class PuppetState(Message):
     points: NDArray  # (N, 3)
     grasping: bool = False
     block_position: list[float] | None = None
+    # The person's target block centre (base frame) when their layout changes between
+    # demonstrations (issue #20, varied layouts); None: it stays where the scene puts it.
+    target_position: list[float] | None = None
+    # The person's wall (obstacle teaching) as x, y, z (centre, base frame, m) and yaw (rad)
+    # when it moves with their layout; None: it stays where the scene puts it.
+    wall_pose: list[float] | None = None
 
     def validate(self) -> None:
         self.points.expect((len(self.names), 3), finite=True, name="points")
+        for name, n in (("target_position", 3), ("wall_pose", 4)):
+            v = getattr(self, name)
+            if v is not None and (len(v) != n or not all(math.isfinite(x) for x in v)):
+                raise ValueError(f"PuppetState.{name} needs {n} finite numbers, got {v!r}")
 
 
 class ObjectPose(msgspec.Struct, kw_only=True):

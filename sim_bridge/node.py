@@ -238,6 +238,7 @@ class SimBridgeNode(Node):
         self._sim_ns = 0
         self._fault_last: dict[tuple[str, str], float] = {}
         self._raw: list[RawOut] = []
+        self._missing_bodies: set[str] = set()  # mocap bodies sim/puppet named, not in the scene
         self.robot: RobotInterface | None = None
         # Filled by the simulation thread; read by tests, logs and the benchmark.
         # cpu_s: the whole process (Zenoh's I/O threads too); thread_cpu_s: the sim thread.
@@ -318,7 +319,8 @@ class SimBridgeNode(Node):
         self._commands.put(("gripper", arm, verb, opening))
 
     def on_puppet(self, key: str, msg: PuppetState) -> None:
-        self._commands.put(("puppet", puppet_points(msg), msg.block_position))
+        self._commands.put(("puppet", puppet_points(msg), msg.block_position,
+                            msg.target_position, msg.wall_pose))
 
     def _key_arm(self, key: str) -> str:
         return self.keys.parse(key)[1]["arm"]
@@ -490,6 +492,19 @@ class SimBridgeNode(Node):
             robot.pose_puppet(cmd[1])
             if cmd[2] is not None and robot.has_body("teacher_block"):
                 robot.set_mocap("teacher_block", cmd[2])
+            # The person's layout, when it changes between demonstrations (varied layouts).
+            for body, pose in (("teacher_target", cmd[3]), ("teacher_obstacle", cmd[4])):
+                if pose is None:
+                    continue
+                if not robot.has_body(body):
+                    if body not in self._missing_bodies:  # a teacher set up for another scene
+                        self._missing_bodies.add(body)
+                        self.log.error("sim/puppet moves %r, which scene %r does not have: "
+                                       "ignored", body, self.config.scene)
+                    continue
+                yaw = pose[3] if len(pose) > 3 else None
+                robot.set_mocap(body, pose[:3], None if yaw is None else
+                                [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
 
     def _wait_for_controller(self, robot: MujocoRobot, t: float) -> None:
         """Faster than real time, hold the physics while a controller streaming joint

@@ -382,8 +382,10 @@ class MujocoRobot(RobotInterface):
         """Pose the teaching puppet (base-frame points; names as ``Simulator.pose_puppet``)."""
         self._s().pose_puppet(points)
 
-    def set_mocap(self, name: str, position: Sequence[float]) -> None:
-        self._s().set_mocap(name, np.asarray(position, dtype=float))
+    def set_mocap(self, name: str, position: Sequence[float],
+                  quaternion: Sequence[float] | None = None) -> None:
+        self._s().set_mocap(name, np.asarray(position, dtype=float),
+                            None if quaternion is None else np.asarray(quaternion, dtype=float))
 
     def truth(self) -> dict[str, tuple[list[float], list[float]]]:
         """Ground-truth base-frame (position, quaternion) of every free object and mocap body

@@ -57,6 +57,10 @@ from sim_bridge.teacher_frames import DemoTruth, TeacherFrame
 TEACHER_MODELS = ("human", "robot_inverse")  # TeacherNodeConfig.model: who teaches
 HUMAN_PACKAGE = "sim_bridge.human"  # where model "human" lives
 TEACH_SCENES = ("teach", "obstacle_teach")  # TeacherNodeConfig.scene: the simulator's scene
+TEACH_LAYOUTS = ("fixed", "varied")  # TeacherNodeConfig.layouts (sim_bridge.human.layouts)
+# TeacherNodeConfig.carry_m when empty, per scene: the person's block-target distance (m) with
+# varied layouts; the wall needs room between the blocks (sim_bridge.human.layouts.LayoutSpread)
+DEFAULT_CARRY_M = {"teach": (0.09, 0.22), "obstacle_teach": (0.12, 0.22)}
 
 
 class TeacherModel(Protocol):
@@ -100,6 +104,9 @@ class TeacherNodeConfig(NodeConfig):
     body_id: int = 1  # Kinect body id in the frames
     plan_slice_ms: float = 5.0  # planning the next demonstration runs between frames in slices of about this (ms)
     max_extra_demos: int = 3  # demonstrations given again after the learner refused one (learner/verdict), at most, per session
+    layouts: str = "fixed"  # human only: fixed (every demonstration on the scene's layout, the block put back to +-1 cm) or varied (a new layout each time: carry length and direction drawn within carry_m and carry_turn_deg, so the demonstrations show the skill's range; the target, and in obstacle_teach the wall, move between demonstrations)
+    carry_m: list[float] = field(default_factory=list)  # varied only: the person's block-target distance, low and high (m); empty: the scene's default (teach 0.09-0.22, obstacle_teach 0.12-0.22)
+    carry_turn_deg: float = 45.0  # varied only: the carry's direction within +- this of the fixed layout's (deg)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -137,6 +144,20 @@ class TeacherNodeConfig(NodeConfig):
                 raise ValueError(f"{name} needs {n} finite numbers, got {v!r}")
         if self.w1 is not None and not math.isfinite(self.w1):
             raise ValueError(f"w1 must be finite, got {self.w1!r}")
+        if self.layouts not in TEACH_LAYOUTS:
+            raise ValueError(f"layouts must be one of {', '.join(TEACH_LAYOUTS)}, "
+                             f"got {self.layouts!r}")
+        if self.layouts == "varied" and self.model != "human":
+            raise ValueError(f"layouts varied: the human teacher's setting, not model "
+                             f"{self.model!r}'s (it plans the robot's A and B: block_a, block_b)")
+        if self.carry_m and not (len(self.carry_m) == 2
+                                 and all(math.isfinite(v) for v in self.carry_m)
+                                 and 0 < self.carry_m[0] <= self.carry_m[1]):
+            # (Whether it leaves room for obstacle_teach's wall the human teacher checks.)
+            raise ValueError(f"carry_m needs two finite numbers 0 < low <= high (m), "
+                             f"got {self.carry_m!r}")
+        if not 0 <= self.carry_turn_deg <= 90:
+            raise ValueError(f"carry_turn_deg must be within 0..90, got {self.carry_turn_deg!r}")
         if self.model == "robot_inverse":
             robot_inverse_config(self)  # validates the rest (the human teacher checks its own)
 
@@ -175,9 +196,18 @@ def make_teacher(c: TeacherNodeConfig) -> TeacherModel:
 def _human_teacher(c: TeacherNodeConfig) -> TeacherModel:
     """The human teacher for node config ``c``: who is drawn from the seed; the person's
     block and target are in the scene, on their side of the table (in obstacle_teach with
-    the person's wall between them)."""
+    the person's wall between them), or with varied layouts drawn per demonstration."""
+    config = _human_config(c)  # first: it says which package is missing, if one is
+    from sim_bridge.human import HumanTeacher
+
+    return HumanTeacher(config, demos=c.demos)
+
+
+def _human_config(c: TeacherNodeConfig) -> Any:
+    """The human teacher's HumanTeacherConfig for node config ``c`` (validates it)."""
     try:
-        from sim_bridge.human import HumanTeacher, HumanTeacherConfig
+        from sim_bridge.human import HumanTeacherConfig
+        from sim_bridge.human.layouts import LayoutSpread
         from sim_bridge.human.scene import Scene
     except ModuleNotFoundError as err:
         if err.name != HUMAN_PACKAGE:
@@ -190,10 +220,11 @@ def _human_teacher(c: TeacherNodeConfig) -> TeacherModel:
                   camera_orientation=tuple(c.camera_orientation),  # type: ignore[arg-type]
                   wall=OBSTACLE_TEACH.teacher_wall if over_wall else None)
     where = {"block_start": OBSTACLE_TEACH.block_start} if over_wall else {}
-    config = HumanTeacherConfig(seed=c.seed, arm=c.arm, mirror=c.mirror, noise=c.noise,
-                                feedback=c.feedback, lead_in_s=c.lead_in_s, pause_s=c.pause_s,
-                                scene=scene, **where)
-    return HumanTeacher(config, demos=c.demos)
+    carry = tuple(c.carry_m) if c.carry_m else DEFAULT_CARRY_M[c.scene]
+    spread = LayoutSpread(carry_m=carry, turn_deg=c.carry_turn_deg)  # type: ignore[arg-type]
+    return HumanTeacherConfig(seed=c.seed, arm=c.arm, mirror=c.mirror, noise=c.noise,
+                              feedback=c.feedback, lead_in_s=c.lead_in_s, pause_s=c.pause_s,
+                              scene=scene, layouts=c.layouts, layout_spread=spread, **where)
 
 
 class TeacherNode(Node):
@@ -351,11 +382,18 @@ class TeacherNode(Node):
         stamp = self.stamp_of(frame.t)
         points = frame.puppet_points()
         block = frame.block_base
+        # The person's layout when it changes between demonstrations (None: fixed, or a
+        # teacher without layouts: the scene keeps its own).
+        layout_at = getattr(self.teacher, "layout_at", None)
+        layout = layout_at(frame.t) if layout_at is not None else None
+        wall = layout.wall if layout is not None else None
         self.puppet_out.put(PuppetState(
             header=Header(stamp_ns=stamp, frame_id="base"), names=list(PUPPET_JOINTS),
             points=NDArray.of(np.stack([points[k] for k in PUPPET_JOINTS])),
             grasping=frame.grasping,
-            block_position=[float(v) for v in block] if np.all(np.isfinite(block)) else None))
+            block_position=[float(v) for v in block] if np.all(np.isfinite(block)) else None,
+            target_position=None if layout is None else [float(v) for v in layout.target],
+            wall_pose=None if wall is None else [*map(float, wall.center), float(wall.yaw)]))
         self.last_frame = frame
         if frame.dropped:
             return  # the Kinect lost this one: a 67 ms gap, as on the real recordings

@@ -110,7 +110,8 @@ class Tolerances:
 @dataclass(frozen=True)
 class DemoPlan:
     """One demonstration in the person's space: segments (times from ``t_start``), the
-    block's start and placed centres, and the event times (demonstration time)."""
+    block's start and placed centres, the event times (demonstration time), and the layout's
+    target centre and wall (None: none) it was planned for."""
 
     index: int
     t_start: float
@@ -120,6 +121,8 @@ class DemoPlan:
     stance: Stance
     noise: MotorNoise
     events: dict[str, float] = field(default_factory=dict)
+    target: np.ndarray | None = None
+    wall: Wall | None = None
 
     @property
     def duration(self) -> float:

@@ -17,6 +17,13 @@ from protocol.kinect import JOINT_INDEX, N_JOINTS, TRACKED
 from sim_bridge.human.adapt import Adaptation, Watcher
 from sim_bridge.human.arm import ArmAngles, ArmFrame, ArmLengths, forward_kinematics, solve_arm
 from sim_bridge.human.body import ARM_CHAIN, Person, Stance, shoulder_of, trunk, trunk_frame
+from sim_bridge.human.layouts import (
+    BLOCK_REACH,
+    LAYOUT_MODES,
+    DemoLayout,
+    LayoutDraws,
+    LayoutSpread,
+)
 from sim_bridge.human.motion import (
     GRASPING_PHASES,
     WALL_CLEARANCE,
@@ -25,6 +32,7 @@ from sim_bridge.human.motion import (
     MotorNoise,
     Phase,
     Reach,
+    min_jerk,
     plan_segments,
 )
 from sim_bridge.human.scene import BLOCK_HALF_HEIGHT, STACK_HEIGHT, Scene, Wall
@@ -35,9 +43,9 @@ from sim_bridge.teacher_frames import DemoTruth, TeacherFrame
 J = JOINT_INDEX
 # The idle arm hangs relaxed beside the body, elbow a little bent.
 IDLE_ARM = ArmAngles(math.radians(10), math.radians(8), 0.0, math.radians(30))
-# The held block reaches this far from its centre in any direction on the table (half its
-# 60 x 30 mm diagonal): how far beyond a wall's footprint it must already be clear.
-BLOCK_REACH = math.hypot(0.03, 0.015)
+# With varied layouts the person, at rest, moves to the next layout's rest posture (their
+# stance and hand) over at most this long (s), ending as the next demonstration begins.
+REST_SHIFT_S = 0.8
 
 
 @dataclass(frozen=True)
@@ -67,6 +75,10 @@ class HumanTeacherConfig:
     feedback: bool = True  # the person watches the robot and adapts
     scene: Scene = field(default_factory=Scene)
     reach: Reach = field(default_factory=Reach)
+    layouts: str = "fixed"  # fixed: one layout (block_start +- block_jitter, the scene's target
+    #   and wall); varied: a new one per demonstration, drawn within layout_spread
+    #   (sim_bridge.human.layouts), so that the demonstrations show the skill's range
+    layout_spread: LayoutSpread = field(default_factory=LayoutSpread)
 
     def __post_init__(self) -> None:
         if self.arm not in ARMS:
@@ -79,6 +91,14 @@ class HumanTeacherConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if not all(math.isfinite(v) for v in self.block_start):
             raise ValueError(f"block_start must be finite, got {self.block_start!r}")
+        if self.layouts not in LAYOUT_MODES:
+            raise ValueError(f"layouts must be one of {', '.join(LAYOUT_MODES)}, "
+                             f"got {self.layouts!r}")
+        need = self.layout_spread.min_carry_for(self.scene.wall)
+        if self.layouts == "varied" and self.layout_spread.carry_m[0] < need:
+            raise ValueError(f"layout_spread.carry_m starts at {self.layout_spread.carry_m[0]:g}"
+                             f" m: with the person's wall between block and target the carry "
+                             f"needs at least {need:.3f} m")
 
 
 class HumanTeacher:
@@ -109,7 +129,15 @@ class HumanTeacher:
         self._block = np.full(3, np.nan)
         self._block_demo = -1
         self._not_before: dict[int, float] = {}  # demonstration -> earliest start (asked again)
-        self._idle_stance = self.stance_for(self.person, np.asarray(cfg.block_start))
+        # Varied layouts come from their own stream, so that the plans' draws (and with them
+        # a fixed teacher's seeded outcomes) stay as they are.
+        self.fixed_layout = DemoLayout(np.asarray(cfg.block_start, dtype=float), self.target,
+                                       cfg.scene.wall)
+        self.layouts = LayoutDraws(cfg.layout_spread, self.fixed_layout, cfg.scene.table_edge_x,
+                                   np.random.default_rng([cfg.seed, 4])) \
+            if cfg.layouts == "varied" else None
+        first = self.layouts(0) if self.layouts is not None else self.fixed_layout
+        self._idle_stance = self.stance_for(self.person, first.block_start, first.target)
 
     # ------------------------------------------------------------------ frames of reference
     def to_kinect(self, p_base: np.ndarray) -> np.ndarray:
@@ -136,23 +164,26 @@ class HumanTeacher:
         v = math.cos(p) * f - math.sin(p) * up + 0.2 * inward
         return v / np.linalg.norm(v)
 
-    def stance_for(self, person: Person, block: np.ndarray) -> Stance:
-        """Where the person stands for a block at ``block`` and the target: behind the
-        table's edge, the working shoulder a little outside the middle of the two, then
-        stepping closer if even fully bowed either would be out of comfortable reach."""
+    def stance_for(self, person: Person, block: np.ndarray,
+                   target: np.ndarray | None = None) -> Stance:
+        """Where the person stands for a block at ``block`` and the ``target`` (None: the
+        scene's): behind the table's edge, the working shoulder a little outside the middle
+        of the two, then stepping closer if even fully bowed either would be out of
+        comfortable reach."""
         cfg, scene = self.config, self.config.scene
+        target = self.target if target is None else target
         yaw = scene.facing_yaw
         probe = Stance((0.0, 0.0), yaw, 0.0, person.knee_bend, scene.floor_z)
         f, left, _ = probe.axes
         outward = -left if self.human_arm == "right" else left
-        mid = 0.5 * (block + self.target)
+        mid = 0.5 * (block + target)
         back, side = person.stance_offset
         x = scene.table_edge_x + cfg.table_gap + back
         y = float(mid[1] + (0.03 - person.segments["shoulder_width"] / 2) * outward[1] + side)
         stance = Stance((x, y), yaw, person.bow, person.knee_bend, scene.floor_z)
         for _ in range(10):
             worst = 0.0
-            for p in (block, self.target + np.array([0, 0, STACK_HEIGHT])):
+            for p in (block, target + np.array([0, 0, STACK_HEIGHT])):
                 hand = p - self.block_offset(stance)
                 wrist = hand - person.segments["hand"] * self.hand_dir(stance)
                 bowed = Stance(stance.xy, yaw, cfg.reach.max_bow, stance.knee_bend, stance.floor_z)
@@ -167,10 +198,13 @@ class HumanTeacher:
                             stance.floor_z)
         return stance
 
-    def rest_hand(self, block: np.ndarray, stance: Stance) -> np.ndarray:
-        """The hand at rest: above and nearer the body than the block and the target."""
+    def rest_hand(self, block: np.ndarray, stance: Stance,
+                  target: np.ndarray | None = None) -> np.ndarray:
+        """The hand at rest: above and nearer the body than the block and the ``target``
+        (None: the scene's)."""
         f, _, up = stance.axes
-        return 0.5 * (block + self.target) - 0.15 * f + 0.24 * up
+        target = self.target if target is None else target
+        return 0.5 * (block + target) - 0.15 * f + 0.24 * up
 
     # ------------------------------------------------------------------ the plan
     @property
@@ -191,23 +225,37 @@ class HumanTeacher:
         self.plan(index)
         yield
 
+    def layout_of(self, index: int) -> DemoLayout:
+        """Demonstration ``index``'s layout: its plan's once planned, else (varied) the
+        drawn one, else the fixed one before the block's jitter."""
+        if index < len(self._plans):
+            plan = self._plans[index]
+            return DemoLayout(plan.block_start, plan.target, plan.wall)
+        return self.layouts(index) if self.layouts is not None else self.fixed_layout
+
     def _make_plan(self, index: int) -> DemoPlan:
         cfg, rng = self.config, self._rng
         person = self.watcher.person
         t_start = self._start_of(index)
-        block = np.asarray(cfg.block_start, dtype=float).copy()
-        block[:2] += rng.uniform(-cfg.block_jitter, cfg.block_jitter, 2)
+        if self.layouts is None:
+            block = np.asarray(cfg.block_start, dtype=float).copy()
+            block[:2] += rng.uniform(-cfg.block_jitter, cfg.block_jitter, 2)
+            target, wall = self.target, cfg.scene.wall
+        else:
+            layout = self.layouts(index)
+            block, target, wall = layout.block_start.copy(), layout.target, layout.wall
         block[2] = cfg.scene.table_z + BLOCK_HALF_HEIGHT
-        stance = self.watcher.stance(self.stance_for(person, block))
-        placed = self.target + np.array([0.0, 0.0, STACK_HEIGHT])
+        stance = self.watcher.stance(self.stance_for(person, block, target))
+        placed = target + np.array([0.0, 0.0, STACK_HEIGHT])
         offset = self.block_offset(stance)
-        rest = self.rest_hand(block, stance)
+        rest = self.rest_hand(block, stance, target)
         segs, events = plan_segments(person, rest, block - offset, placed - offset, rng,
                                      speed=person.speed * person.pace * self.watcher.speed_gain,
-                                     hurdle=self._hurdle(cfg.scene.wall, offset, rng))
+                                     hurdle=self._hurdle(wall, offset, rng))
         total = segs[-1].t1
         noise = MotorNoise(rng, total, person.motor_noise if cfg.noise else 0.0)
-        return DemoPlan(index, t_start, segs, block, placed, stance, noise, events)
+        return DemoPlan(index, t_start, segs, block, placed, stance, noise, events,
+                        target=np.asarray(target, dtype=float).copy(), wall=wall)
 
     @staticmethod
     def _hurdle(wall: Wall | None, offset: np.ndarray, rng: np.random.Generator
@@ -273,6 +321,60 @@ class HumanTeacher:
         tk = t - plan.t_start
         return (k, tk) if tk < plan.duration else (-1, 0.0)
 
+    # ------------------------------------------------------------------ varied layouts
+    def layout_at(self, t: float) -> DemoLayout | None:
+        """The layout on the person's table at teacher time ``t`` with varied layouts (None
+        with fixed ones: the scene's target and wall stay where they are): that of the
+        demonstration under way, and between two the earlier one until midway through
+        the pause, when the person sets out the next (never during a demonstration)."""
+        return self.layout_of(self._layout_index(t)) if self.layouts is not None else None
+
+    def _layout_index(self, t: float) -> int:
+        """Which demonstration's layout is set out at teacher time ``t``."""
+        k = self._last_started(t)
+        if k < 0:
+            return 0
+        if k + 1 >= self.demos or t < self._switch_time(k):
+            return k
+        return k + 1
+
+    def _switch_time(self, k: int) -> float:
+        """When the person sets out demonstration ``k + 1``'s layout: midway between the
+        end of demonstration ``k`` (begun) and the start of the next."""
+        plan = self._plans[k]
+        return 0.5 * (plan.t_start + plan.duration + self._start_of(k + 1))
+
+    def _varied_rest(self, t: float) -> tuple[Stance, np.ndarray, Phase]:
+        """Stance, hand and phase at rest at teacher time ``t`` with varied layouts: at the
+        rest of the layout set out, moving (minimum jerk, over the last ``REST_SHIFT_S`` of
+        the pause at most) from the last demonstration's rest to the next one's."""
+        k = self._last_started(t)
+        shown = self._layout_index(t)
+        if k < 0:  # before the first demonstration: standing at its rest
+            return *self._rest_of(0, planned=bool(self._plans)), ("rest" if self._plans
+                                                                 else "idle")
+        stance, hand = self._rest_of(k, planned=True)
+        if shown == k:
+            return stance, hand, "rest"
+        nxt_stance, nxt_hand = self._rest_of(shown, planned=True)
+        start = self._start_of(shown)
+        span = min(REST_SHIFT_S, start - self._switch_time(k))
+        s = float(min_jerk((t - (start - span)) / span)) if span > 0 else 1.0
+        xy = np.asarray(stance.xy) + s * (np.asarray(nxt_stance.xy) - np.asarray(stance.xy))
+        moving = Stance((float(xy[0]), float(xy[1])), nxt_stance.yaw, nxt_stance.bow,
+                        nxt_stance.knee_bend, nxt_stance.floor_z)
+        return moving, hand + s * (nxt_hand - hand), "rest"
+
+    def _rest_of(self, index: int, planned: bool) -> tuple[Stance, np.ndarray]:
+        """The stance and rest hand of demonstration ``index``: its plan's (made now if need
+        be) when ``planned``, else the idle stance for its layout."""
+        if planned:
+            plan = self.plan(index)
+            return plan.stance, self.rest_hand(plan.block_start, plan.stance, plan.target)
+        layout = self.layout_of(index)
+        return self._idle_stance, self.rest_hand(layout.block_start, self._idle_stance,
+                                                 layout.target)
+
     # ------------------------------------------------------------------ the robot
     def feedback(self, t: float, position: np.ndarray) -> float:
         """The robot's measured gripper (base frame) at teacher time ``t``; the person sees it
@@ -298,15 +400,19 @@ class HumanTeacher:
     def finished(self) -> bool:
         return self.planned >= self.demos and self._next_t >= self.end_time
 
-    def posture(self, demo: int, tau: float) -> tuple[np.ndarray, float, Phase, Stance,
-                                                      np.ndarray]:
+    def posture(self, demo: int, tau: float, t: float | None = None
+                ) -> tuple[np.ndarray, float, Phase, Stance, np.ndarray]:
         """Skeleton (25, 3, base), bow, phase, stance and the hand target at ``tau`` into
-        ``demo`` (or at rest, ``demo`` < 0)."""
+        ``demo`` (or at rest, ``demo`` < 0, at teacher time ``t``: with varied layouts the
+        rest moves with the layout; None: the next frame's time)."""
         if demo >= 0:
             plan = self.plan(demo)
             hand, _, phase = plan.hand(tau)
             ideal = plan.segment_at(tau).at(tau)[0]
             stance = plan.stance
+        elif self.layouts is not None:
+            stance, hand, phase = self._varied_rest(self._next_t if t is None else t)
+            ideal = hand
         else:
             idx = min(len(self._plans), self.demos) - 1
             plan = self._plans[idx] if idx >= 0 else None
@@ -342,10 +448,10 @@ class HumanTeacher:
         dropped = self.noise is not None and not self._prev_dropped and self.noise.drop()
         self._prev_dropped = dropped
         demo, tau = self.active(t)
-        true_base, bow, phase, stance, _ = self.posture(demo, tau)
+        true_base, bow, phase, stance, _ = self.posture(demo, tau, t)
         hand = true_base[self.hand_joint]
         grasping = phase in GRASPING_PHASES
-        self._update_block(demo, hand, grasping, stance)
+        self._update_block(demo, t, hand, grasping, stance)
         self._update_truth(demo, t, hand, phase)
         self.watcher.observe_person(t, demo, tau, hand)
         true_kinect = self.to_kinect(true_base)
@@ -360,9 +466,15 @@ class HumanTeacher:
             block_kinect=self.to_kinect(self._block), grasping=grasping, phase=phase,
             demo=demo, arm_angles=self._last_solution.angles, bow=bow)
 
-    def _update_block(self, demo: int, hand: np.ndarray, grasping: bool,
+    def _update_block(self, demo: int, t: float, hand: np.ndarray, grasping: bool,
                       stance: Stance) -> None:
-        if demo >= 0 and demo != self._block_demo:
+        if self.layouts is not None:
+            shown = self._layout_index(t)
+            if shown != self._block_demo:
+                # The next layout set out (at rest): the block at its start.
+                self._block_demo = shown
+                self._block = self.layout_of(shown).block_start.copy()
+        elif demo >= 0 and demo != self._block_demo:
             # A new demonstration: the person has put the block back at its start.
             self._block_demo = demo
             self._block = self.plan(demo).block_start.copy()

@@ -140,7 +140,9 @@ def test_eval_counts_out_of_range_trials_apart_and_reports_the_wall(tmp_path, ca
             goal_id=str(seed), action="transport", success=True, path="learned",
             path_reason="learned (tp): hand path reproduced for this layout",
             detail={"min_clearance_mm": 31.0, "path_length_mm": 512.0, "move_s": 8.0,
-                    "out_of_range": outside[seed], "tcp_error_mm": 0.2})
+                    "out_of_range": outside[seed], "tcp_error_mm": 0.2,
+                    "obstacle_clearance_mm": 45.0 + seed, "demo_clearance_mm": 40.0,
+                    **({"raised_mm": 28.0} if seed == 8 else {})})
         watcher.last_truth = SimTruth(
             objects=[ObjectPose(name="block_a", position=[0.7, -0.3, 0.025],
                                 orientation=[1.0, 0.0, 0.0, 0.0]),
@@ -161,7 +163,8 @@ def test_eval_counts_out_of_range_trials_apart_and_reports_the_wall(tmp_path, ca
     t7, t8 = results["trials"]
     assert t7["success"] and t8["success"]
     assert t7["transport_detail"] == {"min_clearance_mm": 31.0, "path_length_mm": 512.0,
-                                      "move_s": 8.0, "out_of_range": 0.0}
+                                      "move_s": 8.0, "out_of_range": 0.0,
+                                      "obstacle_clearance_mm": 52.0, "demo_clearance_mm": 40.0}
     assert t8["obstacle"]["contact_samples"] == {"robot": 5}
     assert t7["obstacle"]["min_clearance_mm"] == 42.0
     ev.print_table()
@@ -169,5 +172,8 @@ def test_eval_counts_out_of_range_trials_apart_and_reports_the_wall(tmp_path, ca
     assert "* out of the demonstrated range in 1/2 trials (seated 1): 8; within it: " \
            "seated 1/1" in out
     assert "obstacle touched in 1/2 trials: 8" in out
+    assert "learned carries over the obstacle: 2, passing 52 mm over it at least (median " \
+           "53 mm); the demonstrations kept 40 mm; raised to keep it in 1 (capped 0, raise " \
+           "failed 0)" in out
     row8 = next(line for line in out.splitlines() if line.startswith("     8 "))
     assert "learned*" in row8 and "0.10/0" in row8 and "31/512, 8.0" in row8
