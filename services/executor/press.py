@@ -8,8 +8,8 @@ Algorithm 1, lines 28-31: move down while F_p < F_0).
   step it gives, and the guard (seated, force limit, timeout, travel limit, bad input);
 - :func:`contact_point`: where on A's underside the contact acts, from the wrist wrench;
 - :func:`next_press`: where to press again after A stopped high on B's stud tops (shift
-  towards the touching rim, or turn A the way the contact twists it), never twice at the
-  same place.
+  towards the touching rim, or turn A the way the contact twists it: :func:`twist_first`
+  says which comes first), never twice at the same place.
 
 The executor's insert action (``insert.py``) only measures, calls these and commands.
 """
@@ -35,6 +35,12 @@ MIN_STEP = 1e-7  # m: the smallest step an update takes (a zero-time update stil
 # Normalised by the half sizes (60 x 30 mm brick): an end wall is 30 mm out, a side 15.
 BRICK_HALF_SIZE = (0.03, 0.015)
 CENTRAL_CONTACT = 0.25  # contact within this fraction of the half sizes: too central to tell
+# A contact at least this far out (normalised, on either axis) is on a wall over B's outer
+# studs: there the lever says where A is, whatever the twist (see :func:`twist_first`).
+# Between an end wall's reading across (<= 0.5) and a turned corner's along (0.75), and
+# well above CENTRAL_CONTACT; a wall reads 0.8-0.9, a 2-3 mm error in the estimate still
+# leaves it past.
+CLEAR_CONTACT = 0.6
 
 
 @dataclass(frozen=True)
@@ -55,11 +61,11 @@ class PressSettings:
     max_travel: float = 0.02  # m of press travel without seating = a miss
     timeout_s: float = 15.0  # s for each guarded press (a search retry gets its own)
     command_period_s: float = 0.02  # s between press goals (the reaction time of the guard)
-    relax_s: float = 0.6  # s to ease off to the measured height once the press stops
+    relax_s: float = 0.12  # s the command takes (smoothstep) from the last target up to the measured height once the press stops: the force drops at once
     seat_tolerance: float = 0.003  # m: stopping higher than the seated height = not seated
     search_attempts: int = 5  # presses after the first one that stopped high (0 = none)
     search_yaw: float = 0.052  # rad A is turned when the contact says nothing new about xy (3 deg)
-    search_twist_nm: float = 0.015  # N m: a twist this strong about the press axis says A is turned (about 1.5 deg or more): turn first
+    search_twist_nm: float = 0.015  # N m about the press axis: A may be turned (about 1.5 deg or more); turn first unless the lever says a wall (twist_first)
     search_step: float = 0.0018  # m A is shifted between presses (under the 2 mm band the studs enter: never past it)
     search_lift: float = 0.002  # m A's underside clears the stud tops while shifting
 
@@ -221,14 +227,50 @@ def contact_point(force: np.ndarray, torque: np.ndarray, plane_z: float,
 # --------------------------------------------------------------------------- the search
 
 
+def contact_in_b(lever: np.ndarray, b_yaw: float) -> tuple[np.ndarray, np.ndarray]:
+    """The contact ``lever`` (xy from the hand axis, m) along B's long and short axes (m),
+    and how far out that is as a fraction of the brick's half sizes (the contact score)."""
+    c, si = math.cos(b_yaw), math.sin(b_yaw)
+    along = np.array([c * lever[0] + si * lever[1], -si * lever[0] + c * lever[1]])
+    return along, np.abs(along) / np.array(BRICK_HALF_SIZE)
+
+
+def twist_first(lever: np.ndarray, twist: float, b_yaw: float, config: PressSettings) -> bool:
+    """Whether the twist (N m about the press axis), not the lever, says what is wrong: turn
+    A before shifting it.
+
+    The geometry (B's frame, mm): A's cavity is 56 x 26 inside 2 mm walls, B's 2 x 4 studs
+    (r 4.5, at x = +-7.5, +-22.5 and y = +-7.5) reach x = +-27 and y = +-12, 1 mm from the
+    walls, and they enter A's cavity over a 2 mm band. A shifted more than 1 mm along x
+    rests an end wall on the outer studs' edges (lever x ~ 27: score 0.9, y within the two
+    studs' +-7.5: score <= 0.5); along y a side wall (lever y ~ 12: score 0.8). A turned by
+    theta moves its side walls by 22.5 theta over the end studs: past 2.5 degrees they land
+    on two diagonally opposite corners, (+22.5, -12) and (-22.5, +12) for theta > 0, whose
+    mean is central: the lever cannot tell, the twist can (the studs read as a twist against
+    the turn: negative for theta > 0). A little shift as well leaves one corner (scores 0.75
+    and 0.8). A press on a wall also twists A (a 0.5 N sideways push 27 mm out is 0.0135 N
+    m), so a twist alone does not mean A is turned.
+
+    Hence: a twist below search_twist_nm never comes first. A contact under CLEAR_CONTACT
+    (0.6) on both axes is not on a wall, so the twist decides. One past it on one axis only
+    is an end wall or a side: the lever decides (shift). Past it on both is a corner: the
+    twist decides if that is the corner a turn against the twist lands on (contact x times
+    y of the twist's sign), else it is a shift across a corner and the lever decides."""
+    if abs(twist) < config.search_twist_nm:
+        return False
+    along, score = contact_in_b(lever, b_yaw)
+    if score.max() < CLEAR_CONTACT:
+        return True
+    return bool(score.min() >= CLEAR_CONTACT and along[0] * along[1] * twist > 0)
+
+
 def search_steps(lever: np.ndarray, b_yaw: float, step: float) -> list[np.ndarray]:
     """Which ways (xy, m) to shift A after it landed on B's studs, best first: towards the
     rim that touched (``lever``: where the press force acts, from the hand axis), along B's
     axis that rim is across, then along B's other axis (towards the contact's side of it,
     then away), each by ``step``; none when the contact is too central to tell."""
     c, si = math.cos(b_yaw), math.sin(b_yaw)
-    along = np.array([c * lever[0] + si * lever[1], -si * lever[0] + c * lever[1]])
-    score = np.abs(along) / np.array(BRICK_HALF_SIZE)
+    along, score = contact_in_b(lever, b_yaw)
     if score.max() < CENTRAL_CONTACT:
         return []
     first = int(np.argmax(score))
@@ -248,10 +290,11 @@ def next_press(xy: np.ndarray, yaw: float, yaw0: float, lever: np.ndarray, twist
     """Where (TCP xy, hand yaw) to press next after a press at ``xy``, ``yaw`` stopped high
     with the contact at ``lever`` twisting A by ``twist`` (N m about the press axis).
 
-    After a twist of search_twist_nm or more the turns come first. Otherwise: a shift
-    towards the touching rim, else across the other axis (a shift back to where A already
-    stopped high says the error is not along the first), else (a contact too central to
-    tell, or every shift tried) A turned by search_yaw the way the contact twists it (from
+    When :func:`twist_first` says so (a strong twist with a contact on no wall, or on the
+    corner a turn lands on) the turns come first. Otherwise: a shift towards the touching
+    rim, else across the other axis (a shift back to where A already stopped high says the
+    error is not along the first), else (a contact too central to tell, or every shift
+    tried) A turned by search_yaw the way the contact twists it (from
     where it is, so two turns the same way add up, at most twice search_yaw from the aligned
     ``yaw0``), then one step either way from ``yaw0``, then ``yaw0``. None when every
     candidate is in ``tried``."""
@@ -269,12 +312,12 @@ def next_press(xy: np.ndarray, yaw: float, yaw0: float, lever: np.ndarray, twist
     # At most two turns from the aligned yaw (the grasp can leave A a few degrees off).
     turns = [t for t in turns if abs(math.remainder(t[1] - yaw0, math.tau))
              <= 2 * c.search_yaw + 1e-9]
-    # A strong twist: A is turned on B (the studs push it back), whatever the lever says.
-    candidates = turns + shifts if abs(twist) >= c.search_twist_nm else shifts + turns
+    candidates = turns + shifts if twist_first(lever, twist, b_yaw, c) else shifts + turns
     return next((cand for cand in candidates if new(cand)), None)
 
 
 __all__ = [
-    "FAILURE_CAUSES", "GuardedInsert", "InsertDecision", "InsertOutcome", "PressSettings",
-    "contact_point", "next_press", "search_steps",
+    "CLEAR_CONTACT", "FAILURE_CAUSES", "GuardedInsert", "InsertDecision", "InsertOutcome",
+    "PressSettings", "contact_in_b", "contact_point", "next_press", "search_steps",
+    "twist_first",
 ]

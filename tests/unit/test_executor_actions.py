@@ -23,6 +23,7 @@ from protocol.messages import EndpointState, ExecutorGoal, ObjectDetection, Traj
 from services.executor import ik, motions
 from services.executor.actions import A, ActionResult, B, RobotFault, RobotIO
 from services.executor.goals import Actions
+from services.executor.insert import PRESS_IK
 from services.executor.place import (
     BASELINE_REASON,
     LEARNED,
@@ -685,16 +686,70 @@ def test_search_shifts_then_turns_within_bounds_and_never_repeats_a_place() -> N
     assert next_(xy5, yaw5, [0.0, 0.0], -0.01) is None
 
 
-def test_search_turns_first_when_the_contact_twists_a_hard() -> None:
+def test_search_turns_first_when_a_central_contact_twists_a_hard() -> None:
+    # A central contact (two opposite corners on the studs) says nothing about xy: the twist
+    # decides. (A side contact, [0, -12] mm, used to turn first too: it now shifts, see
+    # tests/unit/test_press_search.py.)
     s = settings()
     actions = Actions(FakeWorld(s), s)
     actions.memory.b = ObjectDetection(label=B, position=[0.6, -0.4, -0.16], yaw=0.0)
     xy0, yaw0 = np.array([0.6, -0.4]), 0.2
     twist = -1.5 * s.insert.search_twist_nm  # as a block turned +3 deg on B's studs reads
-    xy, yaw = next_press(xy0, yaw0, yaw0, np.array([0.0, -0.012]), twist, [(xy0, yaw0)],
+    xy, yaw = next_press(xy0, yaw0, yaw0, np.array([0.004, -0.005]), twist, [(xy0, yaw0)],
                          actions.memory.b.yaw, s.insert)
     np.testing.assert_allclose(xy, xy0)
     assert yaw == pytest.approx(yaw0 - s.insert.search_yaw)
+
+
+class CompliantWorld(FakeWorld):
+    """A servo that gives under load, as the simulated Baxter's does: the hand stays
+    force / servo_k above the command (at 14 N the press target runs 1.75 mm below the
+    hand), the contact spring and the servo in series. Records (t, press force)."""
+
+    def __init__(self, settings: ActionSettings, servo_k: float = 8000.0, **kw) -> None:
+        super().__init__(settings, **kw)
+        self.servo_k = servo_k
+        self.forces: list[tuple[float, float]] = []
+
+    def _physics(self) -> None:
+        super()._physics()  # the contact spring's force with the hand at the command
+        self.force *= self.servo_k / (self.servo_k + self.stiffness)
+        self.torque *= self.servo_k / (self.servo_k + self.stiffness)
+        if self.force > 0:
+            s = self.settings
+            hand = kinematics.fk_hand(s.arm, self.qm)
+            res = ik.solve_down(s.arm, hand[:3, 3] + [0.0, 0.0, self.force / self.servo_k],
+                                kinematics.hand_yaw(hand[:3, :3]), self.qm, q_rest=self.qm,
+                                config=PRESS_IK)
+            assert res.ok, res.reason
+            self.qm = res.q
+        self.forces.append((self.t, self.force))
+
+
+async def test_press_eases_off_at_once_and_smoothly_after_the_seat_decision() -> None:
+    # The last target is 1.75 mm below the hand at the decision: the ease-off brings the
+    # command up to the measured height at once (relax_s, 0.12 s), so the force is gone
+    # 0.2 s later (a 0.6 s ramp still pressed with 10 N), and without a step (a jump to the
+    # measured joints rings the wrist sensor).
+    s = settings()
+    world = CompliantWorld(s, stiffness=200_000.0)  # A seats on B's top face: stiff
+    actions = Actions(world, s)
+    results = await run_sequence(world, actions, PICK_AND_PLACE[:8])
+    res = results["insert"]
+    assert res.success, (res.cause, res.detail)
+    assert res.detail["lead_mm"] > 1.0  # the servo really gave
+    p = s.insert
+    t_seat = next(t for t, f in world.forces if f >= p.seat_force_n)
+    after = [(t, f) for t, f in world.forces if t >= t_seat]
+    assert max(f for _, f in after) <= p.seat_force_n + 0.5
+    settled = [f for t, f in after if t > t_seat + 0.2]
+    assert settled and max(settled) < 0.1 * p.seat_force_n, settled
+    # Smooth: from the last press command on, no command steps by more than a smoothstep
+    # over relax_s does (1.5 times the mean rate), the lead being what is eased off.
+    first = max(i for i, (t, _) in enumerate(world.sent) if t < t_seat)
+    z = np.array([world.tcp(q)[2] for _, q in world.sent[first:]])
+    assert np.abs(np.diff(z)).max() <= 1.5 * 1.1 * res.detail["lead_mm"] * 1e-3 * \
+        world.period / p.relax_s
 
 
 async def test_press_that_never_meets_resistance_is_a_miss() -> None:
