@@ -48,6 +48,7 @@ from services.runtime.supervisor import (
     run_command,
     stop_all,
 )
+from sim_bridge.teacher_node import TEACH_LAYOUTS
 
 # The transport result's figures a summary keeps (services/executor/place.py transport()).
 TRANSPORT_FIGURES = ("min_clearance_mm", "path_length_mm", "move_s", "out_of_range",
@@ -82,7 +83,7 @@ class DemoOptions:
     scene: str = "assembly"  # the reproduction scene (SCENES): assembly, or obstacle (a wall between A and B)
     skill: str = "joint"  # the learned skill transport runs: joint (thesis) or tp (task-parameterised)
     transport: str = "learned"  # learned, or min_jerk (the baseline: the skill not used)
-    teach_layouts: str = "fixed"  # the human teacher's layouts: fixed, or varied (a new one per demonstration)
+    teach_layouts: str = ""  # the human teacher's layouts: varied (a new one per demonstration, showing the skill's range) or fixed; "": varied for the human teacher, fixed for robot_inverse (it plans the robot's own A and B)
     nodes_log: Path = field(init=False)
 
     def __post_init__(self) -> None:
@@ -93,6 +94,11 @@ class DemoOptions:
         if self.transport not in TRANSPORTS:
             raise ValueError(f"transport must be one of {', '.join(TRANSPORTS)}, "
                              f"got {self.transport!r}")
+        if not self.teach_layouts:
+            self.teach_layouts = "varied" if self.teacher == "human" else "fixed"
+        if self.teach_layouts not in TEACH_LAYOUTS:
+            raise ValueError(f"teach_layouts must be one of {', '.join(TEACH_LAYOUTS)}, "
+                             f"got {self.teach_layouts!r}")
         self.nodes_log = self.out / "logs"
 
     @property
@@ -590,7 +596,8 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--transport", choices=("learned", "min-jerk"), default="learned",
                    help="learned (default), or min-jerk: the baseline, a min-jerk joint carry "
                         "whatever was learned, its world check reported but not enforced")
-    p.add_argument("--teach-layouts", choices=("fixed", "varied"), default="fixed",
-                   help="the human teacher's layouts: fixed (default; one layout, the block "
-                        "put back to +-1 cm) or varied (a new block start and target each "
-                        "demonstration, to show the skill's range)")
+    p.add_argument("--teach-layouts", choices=TEACH_LAYOUTS, default="",
+                   help="the human teacher's layouts: varied (the default for the human "
+                        "teacher: a new block start and target each demonstration, to show "
+                        "the skill's range) or fixed (one layout, the block put back to "
+                        "+-1 cm; robot-inverse's only choice)")

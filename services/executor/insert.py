@@ -80,8 +80,9 @@ class InsertActions(ActionsBase):
         # 0.6 s ramp from it let the force ring up to 17 N after the decision). The command
         # comes up to the hold at the measured height (q_seed) within relax_s, on a
         # smoothstep from the last target: no step for the wrist to ring on (a jump to the
-        # measured joints rang it by +-5 N). Then watch a moment so that a peak still on its
-        # way is counted.
+        # measured joints rang it by +-5 N), and not so fast that A, squeezed onto the studs,
+        # springs back against the palm (0.12 s gave single 19-23 N samples while unloading
+        # in some postures). Then watch a moment so that a peak still on its way is counted.
         t0 = r.now()
         while (k := (r.now() - t0) / s.insert.relax_s) < 1.0:
             r.send(q_last + k * k * (3.0 - 2.0 * k) * (q_seed - q_last))

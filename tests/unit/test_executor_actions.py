@@ -728,9 +728,9 @@ class CompliantWorld(FakeWorld):
 
 async def test_press_eases_off_at_once_and_smoothly_after_the_seat_decision() -> None:
     # The last target is 1.75 mm below the hand at the decision: the ease-off brings the
-    # command up to the measured height at once (relax_s, 0.12 s), so the force is gone
-    # 0.2 s later (a 0.6 s ramp still pressed with 10 N), and without a step (a jump to the
-    # measured joints rings the wrist sensor).
+    # command up to the measured height within relax_s (0.3 s), so the force is gone
+    # 0.35 s later (a 0.6 s ramp from the last target still pressed with 6 N), and without
+    # a step (a jump to the measured joints rings the wrist sensor).
     s = settings()
     world = CompliantWorld(s, stiffness=200_000.0)  # A seats on B's top face: stiff
     actions = Actions(world, s)
@@ -742,7 +742,7 @@ async def test_press_eases_off_at_once_and_smoothly_after_the_seat_decision() ->
     t_seat = next(t for t, f in world.forces if f >= p.seat_force_n)
     after = [(t, f) for t, f in world.forces if t >= t_seat]
     assert max(f for _, f in after) <= p.seat_force_n + 0.5
-    settled = [f for t, f in after if t > t_seat + 0.2]
+    settled = [f for t, f in after if t > t_seat + p.relax_s + 0.05]
     assert settled and max(settled) < 0.1 * p.seat_force_n, settled
     # Smooth: from the last press command on, no command steps by more than a smoothstep
     # over relax_s does (1.5 times the mean rate), the lead being what is eased off.

@@ -187,6 +187,14 @@ def test_lfd_demo_passes_the_teacher_to_the_teacher_node(tmp_path: Path) -> None
         c = run_config("teacher", [*d.common(), *d.teacher_args()])
         assert c.model == model
         assert c.demos == d.opt.demos + 2 and c.seed == d.opt.seed
+        # The person shows the skill's range by default; the robot-inverse teacher plans the
+        # robot's own A and B, so it keeps its one layout.
+        assert c.layouts == ("varied" if model == "human" else "fixed")
+    fixed = Demo(DemoOptions(out=tmp_path, teach_layouts=parse(
+        ["demo", "--teach-layouts", "fixed"]).teach_layouts))
+    assert run_config("teacher", [*fixed.common(), *fixed.teacher_args()]).layouts == "fixed"
+    with pytest.raises(ValueError, match="teach_layouts must be one of"):
+        DemoOptions(out=tmp_path, teach_layouts="random")
 
 
 def test_lfd_demo_films_the_teaching_only_when_asked(tmp_path: Path) -> None:
