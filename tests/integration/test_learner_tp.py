@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from protocol.messages import TaskCommand
+from protocol.messages import TaskCommand, Trajectory
 from services.executor import skill_plan
 from services.executor.node import ExecutorConfig, ExecutorNode
 from services.learner.node import LearnerConfig, LearnerNode
@@ -90,20 +90,19 @@ async def test_the_trajectory_carries_the_least_clearance_the_demos_kept(bus, tm
     for demo, clearance in zip(bump_demos(), (0.052, None, 0.031, 0.044), strict=False):
         demo.lineage.obstacle_clearance_m = clearance
         store.save_demo(demo)
-    learner = LearnerNode(LearnerConfig(data_dir=str(data)), bus)
-    probe = Probe(bus=bus)
-    async with running(learner, probe):
-        probe.cmd.put(TaskCommand(command="learn", skill="assembly"))
-        _, traj = await asyncio.wait_for(probe.trajectories.get(), 30.0)
-    assert traj.demo_clearance_m == pytest.approx(0.031)
+
+    async def trajectory_after(command: str) -> Trajectory:
+        """The trajectory a fresh learner on the store publishes after ``command``."""
+        learner, probe = LearnerNode(LearnerConfig(data_dir=str(data)), bus), Probe(bus=bus)
+        async with running(learner, probe):
+            probe.cmd.put(TaskCommand(command=command, skill="assembly"))
+            return (await asyncio.wait_for(probe.trajectories.get(), 30.0))[1]
+
+    assert (await trajectory_after("learn")).demo_clearance_m == pytest.approx(0.031)
     model = DemoStore(data).load_model("assembly")
     assert float(model.lineage["demo_clearance_m"]) == pytest.approx(0.031)
-    again = LearnerNode(LearnerConfig(data_dir=str(data)), bus)
-    probe = Probe(bus=bus)
-    async with running(again, probe):
-        probe.cmd.put(TaskCommand(command="reproduce", skill="assembly"))
-        _, replayed = await asyncio.wait_for(probe.trajectories.get(), 30.0)
-    assert replayed.demo_clearance_m == pytest.approx(0.031)
+    # A restarted learner replays the stored model with it.
+    assert (await trajectory_after("reproduce")).demo_clearance_m == pytest.approx(0.031)
 
 
 class HostileLearner(Node):
