@@ -61,7 +61,7 @@ class PressSettings:
     max_travel: float = 0.02  # m of press travel without seating = a miss
     timeout_s: float = 15.0  # s for each guarded press (a search retry gets its own)
     command_period_s: float = 0.02  # s between press goals (the reaction time of the guard)
-    relax_s: float = 0.3  # s the command takes (smoothstep) from the last target up to the measured height once the press stops: the force drops within it (0.12 s let A rebound from the studs in some postures: 19-23 N spikes)
+    relax_s: float = 0.6  # s the command takes (linear) from the last target up to the measured height once the press stops (faster ease-offs, 0.12-0.3 s, let A spring back off the studs: single 17-23 N samples; docs/executor.md)
     seat_tolerance: float = 0.003  # m: stopping higher than the seated height = not seated
     search_attempts: int = 5  # presses after the first one that stopped high (0 = none)
     search_yaw: float = 0.052  # rad A is turned when the contact says nothing new about xy (3 deg)

@@ -726,11 +726,12 @@ class CompliantWorld(FakeWorld):
         self.forces.append((self.t, self.force))
 
 
-async def test_press_eases_off_at_once_and_smoothly_after_the_seat_decision() -> None:
+async def test_press_eases_off_smoothly_to_the_measured_height_after_the_seat_decision(
+        ) -> None:
     # The last target is 1.75 mm below the hand at the decision: the ease-off brings the
-    # command up to the measured height within relax_s (0.3 s), so the force is gone
-    # 0.35 s later (a 0.6 s ramp from the last target still pressed with 6 N), and without
-    # a step (a jump to the measured joints rings the wrist sensor).
+    # command up to the measured height within relax_s, so the force is gone once it is
+    # over and never rises past the decision, and without a step (a jump to the measured
+    # joints rings the wrist sensor).
     s = settings()
     world = CompliantWorld(s, stiffness=200_000.0)  # A seats on B's top face: stiff
     actions = Actions(world, s)
@@ -744,11 +745,11 @@ async def test_press_eases_off_at_once_and_smoothly_after_the_seat_decision() ->
     assert max(f for _, f in after) <= p.seat_force_n + 0.5
     settled = [f for t, f in after if t > t_seat + p.relax_s + 0.05]
     assert settled and max(settled) < 0.1 * p.seat_force_n, settled
-    # Smooth: from the last press command on, no command steps by more than a smoothstep
-    # over relax_s does (1.5 times the mean rate), the lead being what is eased off.
+    # Smooth: from the last press command on, no command steps by more than the mean rate
+    # over relax_s (with 10 % for the IK), the lead being what is eased off.
     first = max(i for i, (t, _) in enumerate(world.sent) if t < t_seat)
     z = np.array([world.tcp(q)[2] for _, q in world.sent[first:]])
-    assert np.abs(np.diff(z)).max() <= 1.5 * 1.1 * res.detail["lead_mm"] * 1e-3 * \
+    assert np.abs(np.diff(z)).max() <= 1.1 * res.detail["lead_mm"] * 1e-3 * \
         world.period / p.relax_s
 
 
