@@ -31,7 +31,7 @@ lint: $(VENV)/.installed
 
 bench: $(VENV)/.bench
 	$(BIN)/python bench/bus_latency.py
-	-$(BIN)/python bench/gmr.py
+	$(BIN)/python bench/gmr.py
 	-$(BIN)/python bench/smoother_cost.py
 	-$(BIN)/python bench/sim_rtf.py
 	-$(BIN)/python bench/ik_speed.py

@@ -80,11 +80,12 @@ def main() -> int:
     try:
         import gmr as gmr_pkg
         from gmr import GMM as PeerGMM
-        peer_version = getattr(gmr_pkg, "__version__", "?")
     except ImportError:
-        PeerGMM, peer_version = None, None
-        print("note: the `gmr` package is not importable; reporting ours only "
-              "(pip install gmr to compare)")
+        # A benchmark is a ratio against its peer: ours alone would pass for a comparison.
+        print("error: the `gmr` package (the peer) is not importable; install the bench extra "
+              "(pip install -e '.[bench]') — refusing to report ours alone", file=sys.stderr)
+        return 2
+    peer_version = getattr(gmr_pkg, "__version__", "?")
 
     demos = synthetic_demos()
     stacked = stack(demos, 100)
@@ -110,33 +111,31 @@ def main() -> int:
                 "ours_mean_cov_thesis": lambda g=ours: g.predict(t_query, thesis_covariance=True),
                 "ours_mean_only": lambda g=ours: g.predict(t_query, covariance=False),
             }
-            if PeerGMM is not None:
-                peer = PeerGMM(n_components=k, priors=params.priors, means=params.means,
-                               covariances=params.covariances)
-                x_col = t_query[:, None]
+            peer = PeerGMM(n_components=k, priors=params.priors, means=params.means,
+                           covariances=params.covariances)
+            x_col = t_query[:, None]
 
-                def loop(peer=peer, x_col=x_col):
-                    mu = np.empty((N_QUERY, D - 1))
-                    cov = np.empty((N_QUERY, D - 1, D - 1))
-                    for n in range(N_QUERY):
-                        mvn = peer.condition([0], x_col[n]).to_mvn()
-                        mu[n], cov[n] = mvn.mean, mvn.covariance
-                    return mu, cov
+            def loop(peer=peer, x_col=x_col):
+                mu = np.empty((N_QUERY, D - 1))
+                cov = np.empty((N_QUERY, D - 1, D - 1))
+                for n in range(N_QUERY):
+                    mvn = peer.condition([0], x_col[n]).to_mvn()
+                    mu[n], cov[n] = mvn.mean, mvn.covariance
+                return mu, cov
 
-                fns["gmr_condition_loop"] = loop
-                fns["gmr_predict_mean_only"] = lambda p=peer, x=x_col: p.predict([0], x)
+            fns["gmr_condition_loop"] = loop
+            fns["gmr_predict_mean_only"] = lambda p=peer, x=x_col: p.predict([0], x)
             row.update(timing.timed(fns, target_s=target, repeats=repeats))
-            if PeerGMM is not None:
-                # Same model, same answers (a benchmark of two different things is no use).
-                mu_ours, cov_ours = ours.predict(t_query)
-                mu_peer, cov_peer = loop()
-                row["max_abs_diff_mean"] = float(np.abs(mu_ours - mu_peer).max())
-                row["max_abs_diff_cov"] = float(np.abs(cov_ours - cov_peer).max())
-                row["max_abs_diff_predict"] = float(
-                    np.abs(mu_ours - peer.predict([0], x_col)).max())
-                ours_s = _med(row, "ours_mean_cov")
-                row["speedup_vs_condition_loop"] = _med(row, "gmr_condition_loop") / ours_s
-                row["speedup_vs_predict"] = _med(row, "gmr_predict_mean_only") / ours_s
+            # Same model, same answers (a benchmark of two different things is no use).
+            mu_ours, cov_ours = ours.predict(t_query)
+            mu_peer, cov_peer = loop()
+            row["max_abs_diff_mean"] = float(np.abs(mu_ours - mu_peer).max())
+            row["max_abs_diff_cov"] = float(np.abs(cov_ours - cov_peer).max())
+            row["max_abs_diff_predict"] = float(
+                np.abs(mu_ours - peer.predict([0], x_col)).max())
+            ours_s = _med(row, "ours_mean_cov")
+            row["speedup_vs_condition_loop"] = _med(row, "gmr_condition_loop") / ours_s
+            row["speedup_vs_predict"] = _med(row, "gmr_predict_mean_only") / ours_s
             rows.append(row)
 
     def ms(r: dict[str, Any], key: str) -> str:
@@ -169,13 +168,12 @@ def main() -> int:
 
     k20 = next(r for r in rows if r["K"] == 20)
     checks = {"ours_K20_under_0.5ms": _med(k20, "ours_mean_cov") < 5e-4}
-    if PeerGMM is not None:
-        checks["100x_vs_condition_loop_all_K"] = all(
-            float(r["speedup_vs_condition_loop"]) >= 100 for r in rows)
-        checks["2x_vs_predict_all_K"] = all(float(r["speedup_vs_predict"]) >= 2 for r in rows)
-        checks["same_answers"] = all(
-            float(r["max_abs_diff_mean"]) < 1e-8 and float(r["max_abs_diff_cov"]) < 1e-8
-            for r in rows)
+    checks["100x_vs_condition_loop_all_K"] = all(
+        float(r["speedup_vs_condition_loop"]) >= 100 for r in rows)
+    checks["2x_vs_predict_all_K"] = all(float(r["speedup_vs_predict"]) >= 2 for r in rows)
+    checks["same_answers"] = all(
+        float(r["max_abs_diff_mean"]) < 1e-8 and float(r["max_abs_diff_cov"]) < 1e-8
+        for r in rows)
     print()
     for name, ok in checks.items():
         print(f"  {'PASS' if ok else 'FAIL'}  {name}")
