@@ -24,7 +24,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from protocol import kinematics
-from protocol.baxter import MAX_SPEED
 from services.executor import ik, motions, world
 
 RAISE_EXTRA = 0.005  # m aimed above the demonstrated clearance (IK and detection noise)
@@ -144,16 +143,8 @@ def raise_plan(arm: str, times: np.ndarray, q: np.ndarray, raises: list[Raise], 
                 f"unreachable: raised point {k}/{len(q) - 1} (t={times[k] - times[0]:.2f} s) "
                 f"at {np.round(points[k], 3).tolist()}: {r.reason}")
         out[k] = r.q
-    t = times - times[0]
-    factor = motions.speed_factor(t, out, speed_fraction * MAX_SPEED)
-    if factor > max_slowdown:
-        return motions.Plan.refused(
-            f"refused: the raised path needs joint speeds {factor:.1f}x the allowed ones")
-    reason = ""
-    if factor > 1.0:
-        t = t * factor
-        reason = f"slowed {factor:.2f}x to respect joint speed limits"
-    return motions.Plan(True, reason, t, out, kinematics.fk_hand(arm, out)[:, :3, 3])
+    return motions.paced(arm, times - times[0], out, speed_fraction, max_slowdown,
+                         "the raised path")
 
 
 __all__ = ["LEAD", "RAISE_EXTRA", "Raise", "raise_plan", "raise_profile", "raised_path",

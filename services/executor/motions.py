@@ -107,6 +107,23 @@ def speed_factor(times: np.ndarray, q: np.ndarray, max_speed: np.ndarray) -> flo
     return float(np.max(vel / max_speed))
 
 
+def paced(arm: str, t: np.ndarray, q: np.ndarray, speed_fraction: float,
+          max_slowdown: float, what: str, cause: str = "") -> Plan:
+    """Joints ``q`` (T, 7) at times ``t`` (T,), from 0, as a plan within ``speed_fraction`` of
+    the joint speed limits: stretched in time when too fast (said in ``reason``), refused
+    when that would need more than ``max_slowdown`` times the duration ("refused: ``what``
+    needs joint speeds ...x the allowed ones", then ``cause``)."""
+    factor = speed_factor(t, q, speed_fraction * MAX_SPEED)
+    if factor > max_slowdown:
+        return Plan.refused(f"refused: {what} needs joint speeds {factor:.1f}x the allowed "
+                            f"ones{cause}")
+    reason = ""
+    if factor > 1.0:
+        t = t * factor
+        reason = f"slowed {factor:.2f}x to respect joint speed limits"
+    return Plan(True, reason, t, q, kinematics.fk_hand(arm, q)[:, :3, 3])
+
+
 def solve_down_path(arm: str, points: np.ndarray, yaws: np.ndarray, seed: np.ndarray,
                     q_rest: np.ndarray, config: ik.IKConfig = LINE_IK
                     ) -> tuple[np.ndarray, None] | tuple[None, tuple[int, str]]:
@@ -271,17 +288,8 @@ def transport_plan(arm: str, learned: np.ndarray, times: np.ndarray, q_after_gra
                                 f"(t={times[k] - times[0]:.2f} s): {r.reason}")
         q[k] = r.q
         wrist = r.q[WRIST]
-    t = times - times[0]
-    factor = speed_factor(t, q, speed_fraction * MAX_SPEED)
-    reason = ""
-    if factor > max_slowdown:
-        return Plan.refused(f"refused: transport needs joint speeds {factor:.1f}x the allowed "
-                            "ones (wrist near a singularity, or a fast demonstration)")
-    if factor > 1.0:
-        t = t * factor
-        reason = f"slowed {factor:.2f}x to respect joint speed limits"
-    points = kinematics.fk_hand(arm, q)[:, :3, 3]
-    return Plan(True, reason, t, q, points)
+    return paced(arm, times - times[0], q, speed_fraction, max_slowdown, "transport",
+                 " (wrist near a singularity, or a fast demonstration)")
 
 
 # --------------------------------------------------------------------------- perception

@@ -23,7 +23,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from protocol import kinematics
-from protocol.baxter import MAX_SPEED
 from protocol.messages import HAND_PATH_NAMES, SkillRange, SkillReproduction
 from services.executor import ik, motions
 
@@ -97,16 +96,8 @@ def tp_plan(arm: str, times: np.ndarray, points: np.ndarray, q_start: np.ndarray
             f"unreachable: hand path point {k}/{len(t) - 1} (t={t[k]:.2f} s) at "
             f"{np.round(path[k], 3).tolist()}: {why}")
     assert q is not None
-    factor = motions.speed_factor(t, q, speed_fraction * MAX_SPEED)
-    if factor > max_slowdown:
-        return motions.Plan.refused(
-            f"refused: hand path needs joint speeds {factor:.1f}x the allowed ones (an IK "
-            "branch switch or a singularity on the way)")
-    reason = ""
-    if factor > 1.0:
-        t = t * factor
-        reason = f"slowed {factor:.2f}x to respect joint speed limits"
-    return motions.Plan(True, reason, t, q, kinematics.fk_hand(arm, q)[:, :3, 3])
+    return motions.paced(arm, t, q, speed_fraction, max_slowdown, "hand path",
+                         " (an IK branch switch or a singularity on the way)")
 
 
 # --------------------------------------------------------------------------- range
